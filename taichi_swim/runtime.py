@@ -1,0 +1,82 @@
+"""Taichi runtime set-up: the user picks arch, precision and threads; nothing runs at import.
+
+``init()`` is idempotent for the same settings and re-initialises Taichi (invalidating every field made
+before) when the settings change. Kernels are compiled once per settings and kept in Taichi's offline
+cache, so a second run of the same program does not recompile.
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import taichi as ti
+
+PRECISIONS = {"float32": ti.f32, "float64": ti.f64}
+ARCHS = {"cpu": ti.cpu, "cuda": ti.cuda, "vulkan": ti.vulkan, "metal": ti.metal, "gpu": ti.gpu}
+
+
+@dataclass(frozen=True)
+class RuntimeConfig:
+    """Settings Taichi was initialised with."""
+
+    arch: str = "cpu"
+    precision: str = "float32"
+    num_threads: int | None = None
+    ad_stack_size: int = 64
+    debug: bool = False
+
+
+_current: RuntimeConfig | None = None
+_generation = 0
+
+
+def init(arch: str = "cpu", precision: str = "float32", num_threads: int | None = None,
+         ad_stack_size: int = 64, debug: bool = False) -> RuntimeConfig:
+    """Initialise Taichi for taichi_swim.
+
+    arch: "cpu" (default), "cuda", "gpu", "vulkan" or "metal". precision: "float32" or "float64".
+    num_threads: CPU worker threads (None = all cores).
+    """
+    global _current, _generation
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {sorted(PRECISIONS)}, got {precision!r}")
+    if arch not in ARCHS:
+        raise ValueError(f"arch must be one of {sorted(ARCHS)}, got {arch!r}")
+    if num_threads is not None and (not isinstance(num_threads, int) or num_threads < 1):
+        raise ValueError(f"num_threads must be a positive integer or None, got {num_threads!r}")
+    config = RuntimeConfig(arch, precision, num_threads, ad_stack_size, debug)
+    if config == _current:
+        return config
+    if _current is not None:
+        ti.reset()
+    kwargs = dict(arch=ARCHS[arch], default_fp=PRECISIONS[precision], default_ip=ti.i32,
+                  offline_cache=True, ad_stack_size=ad_stack_size, debug=debug,
+                  log_level=os.environ.get("TAICHI_SWIM_LOG", "warn"))
+    if num_threads is not None:
+        kwargs["cpu_max_num_threads"] = num_threads
+    ti.init(**kwargs)
+    _current = config
+    _generation += 1
+    return config
+
+
+def ensure_init(**kwargs) -> RuntimeConfig:
+    """Initialise with defaults (or ``kwargs``) unless taichi_swim already initialised Taichi."""
+    if _current is None:
+        return init(**kwargs)
+    return _current
+
+
+def current() -> RuntimeConfig | None:
+    """The active settings, or None before ``init``."""
+    return _current
+
+
+def generation() -> int:
+    """Counter bumped by every (re-)initialisation; objects holding fields compare it to detect staleness."""
+    return _generation
+
+
+def real():
+    """The Taichi float type of the active precision."""
+    return PRECISIONS[ensure_init().precision]
