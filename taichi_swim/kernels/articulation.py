@@ -1,0 +1,263 @@
+"""Batched reduced-coordinate articulated-body dynamics (Featherstone's ABA) in Taichi.
+
+Layout (N environments, nb bodies, nq/nv generalised coordinates/velocities, T time slots):
+
+* ``Model``   static description and tunable parameters (Taichi fields without env dimension).
+* ``State``   ``q`` (T, N, nq) and ``qd`` (T, N, nv). Floating base: q = [xyz, quat wxyz, joints],
+  qd = [velocity of the root origin (world frame), angular velocity (body frame), joint rates]
+  (MuJoCo's free-joint convention).
+* ``Control`` ``tau`` (N, nj) feed-forward torques [N·m] and ``target`` (N, nj) PD targets [rad].
+
+One simulation step goes from time slot t to t+1. Two executions share the same per-body code:
+
+* the fast path: one kernel launch runs many steps; each env is advanced serially by one thread;
+* the differentiable path: one kernel per stage and tree level (a kernel never reads an element it wrote),
+  so Taichi's reverse mode is exact. Intermediates have no time axis and are recomputed in backward.
+
+Joint springs (PD, limits) and damping are integrated implicitly: their stiffness and damping enter the
+joint-space inertia as ``dt·b + dt²·k`` (exact implicit Euler for diagonal joint-space springs).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import taichi as ti
+
+from .. import runtime
+from ..model_spec import PRISMATIC, REVOLUTE, ROOT_FREE, ModelSpec
+from .spatial import (axis_angle, cross_force, cross_motion, force_to_parent, inertia_mul, inertia_to_parent,
+                      motion_to_child, quat_to_mat, rigid_inertia, sigmoid, skew, softplus, solve_spd6)
+
+
+@dataclass
+class SimParams:
+    """Physical and numerical parameters of the articulated simulation (SI units)."""
+
+    dt: float = 1.0 / 480.0
+    """simulation time step [s]"""
+    gravity: tuple = (0.0, 0.0, -9.81)
+    """gravity [m/s^2]"""
+    position_control: bool = True
+    """True: PD to ``Control.target`` (+ feed-forward tau), smoothly saturated at max torque. False: torque control."""
+    kp_per_max_torque: float = 20.0
+    """PD stiffness = this × max torque [1/rad] (full torque at 1/20 rad error)"""
+    kd_per_kp: float = 0.05
+    """PD damping = this × stiffness [s]"""
+    torque_speed_limit: float = 0.0
+    """torque control: max torque scaled by 1/(1+(q̇/limit)²) [rad/s]; 0 disables"""
+    limit_stiffness_per_max_torque: float = 100.0
+    """joint-limit spring = this × max torque [1/rad]"""
+    limit_damping_per_max_torque: float = 1.0
+    """joint-limit damper (when beyond the limit) = this × max torque [s/rad]"""
+    friction_velocity: float = 0.05
+    """joint Coulomb friction smoothing velocity [rad/s]"""
+    floor: bool = True
+    """contact with the floor plane z = floor_height"""
+    floor_height: float = 0.0
+    """floor height [m]"""
+    contact_stiffness: float = 2.0e4
+    """floor penalty stiffness per box corner [N/m]"""
+    contact_damping: float = 100.0
+    """floor penalty damping per box corner [N·s/m]"""
+    contact_friction: float = 1.0
+    """floor Coulomb friction coefficient"""
+    contact_slip_velocity: float = 0.2
+    """friction regularisation velocity [m/s]"""
+    contact_width: float = 1.0e-3
+    """softplus width of the penetration depth [m]"""
+    self_collision: bool = True
+    """sphere-proxy penalty between non-adjacent links"""
+    self_stiffness: float = 3.0e3
+    """self-collision stiffness [N/m]"""
+    self_damping: float = 30.0
+    """self-collision damping along the normal [N·s/m]"""
+
+    def validate(self) -> None:
+        if not (np.isfinite(self.dt) and 0 < self.dt <= 0.05):
+            raise ValueError(f"SimParams.dt must be in (0, 0.05] s, got {self.dt}")
+        for name in ("kp_per_max_torque", "kd_per_kp", "torque_speed_limit", "limit_stiffness_per_max_torque",
+                     "limit_damping_per_max_torque", "contact_stiffness", "contact_damping", "contact_friction",
+                     "self_stiffness", "self_damping"):
+            if not (np.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
+                raise ValueError(f"SimParams.{name} must be finite and >= 0, got {getattr(self, name)}")
+        for name in ("friction_velocity", "contact_slip_velocity", "contact_width"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"SimParams.{name} must be > 0, got {getattr(self, name)}")
+        if len(self.gravity) != 3:
+            raise ValueError("SimParams.gravity must be a 3-vector")
+
+
+def sphere_proxies(spec: ModelSpec):
+    """Spheres covering each box geom along its longest axis: (geom body, centre in body frame, radius)."""
+    bodies, centres, radii, geoms = [], [], [], []
+    for g in range(len(spec.geom_body)):
+        half = spec.geom_half[g]
+        axis = int(np.argmax(half))
+        radius = float(np.sort(half)[1])
+        count = max(1, int(np.ceil(half[axis] / max(radius, 1e-6))))
+        span = max(half[axis] - radius, 0.0)
+        for k in range(count):
+            offset = np.zeros(3)
+            offset[axis] = 0.0 if count == 1 else -span + 2 * span * k / (count - 1)
+            bodies.append(int(spec.geom_body[g]))
+            centres.append(spec.geom_pos[g] + spec.geom_rot[g] @ offset)
+            radii.append(radius)
+            geoms.append(g)
+    return (np.array(bodies, dtype=np.int64), np.array(centres).reshape(-1, 3), np.array(radii), np.array(geoms, dtype=np.int64))
+
+
+def massive_ancestor(spec: ModelSpec, b: int) -> int:
+    """Nearest strict ancestor of body b with mass (compound-joint intermediates are skipped)."""
+    p = spec.parent[b]
+    while p > 0 and spec.body_mass[p] == 0:
+        p = spec.parent[p]
+    return int(p)
+
+
+def self_collision_pairs(spec: ModelSpec, bodies, centres, radii, world_centres):
+    """Sphere pairs on different, non-adjacent massive links that do not overlap in the reference pose."""
+    pairs = []
+    n = len(bodies)
+    for i in range(n):
+        for j in range(i + 1, n):
+            a, b = int(bodies[i]), int(bodies[j])
+            if a == b or massive_ancestor(spec, a) == b or massive_ancestor(spec, b) == a:
+                continue
+            gap = np.linalg.norm(world_centres[i] - world_centres[j]) - radii[i] - radii[j]
+            if gap > 0.01:
+                pairs.append((i, j))
+    return np.array(pairs, dtype=np.int32).reshape(-1, 2)
+
+
+@ti.data_oriented
+class Model:
+    """Static model on the device: tree, inertias, joints, geoms, plus tunable parameters (fields)."""
+
+    def __init__(self, spec: ModelSpec, params: SimParams | None = None, requires_grad: bool = False):
+        runtime.ensure_init()
+        spec.validate()
+        self.spec = spec
+        self.params = params or SimParams()
+        self.params.validate()
+        self.generation = runtime.generation()
+        real = runtime.real()
+        nb, ng = spec.num_bodies, len(spec.geom_body)
+        self.nb, self.ng, self.nj = nb, ng, spec.num_dofs
+        self.floating = spec.floating
+        self.q_off = 7 if self.floating else 0
+        self.v_off = 6 if self.floating else 0
+        self.nq, self.nv = self.q_off + self.nj, self.v_off + self.nj
+        depth = spec.depth()
+        self.num_levels = int(depth.max()) + 1
+        self.levels = [np.nonzero(depth == d)[0] for d in range(self.num_levels)]
+        width = max(len(x) for x in self.levels)
+        self.level_body = ti.field(ti.i32, shape=(self.num_levels, width))
+        lb = np.zeros((self.num_levels, width), dtype=np.int32)
+        for d, bodies in enumerate(self.levels):
+            lb[d, :len(bodies)] = bodies
+        self.level_body.from_numpy(lb)
+
+        v3, m3 = ti.types.vector(3, real), ti.types.matrix(3, 3, real)
+        self.parent = ti.field(ti.i32, nb)
+        self.jtype = ti.field(ti.i32, nb)
+        self.jpos, self.jaxis = ti.Vector.field(3, real, nb), ti.Vector.field(3, real, nb)
+        self.jrot = ti.Matrix.field(3, 3, real, nb)
+        self.lower, self.upper = ti.field(real, nb), ti.field(real, nb)
+        self.has_lower, self.has_upper = ti.field(ti.i32, nb), ti.field(ti.i32, nb)
+        self.damping, self.friction = ti.field(real, nb, needs_grad=requires_grad), ti.field(real, nb)
+        self.max_torque = ti.field(real, nb, needs_grad=requires_grad)
+        self.mass = ti.field(real, nb, needs_grad=requires_grad)
+        self.com = ti.Vector.field(3, real, nb)
+        self.inertia = ti.Matrix.field(3, 3, real, nb, needs_grad=requires_grad)
+        self.mass_scale = ti.field(real, (), needs_grad=requires_grad)
+        self.torque_scale = ti.field(real, nb)
+        ngf = max(ng, 1)
+        self.geom_body = ti.field(ti.i32, ngf)
+        self.geom_pos, self.geom_half = ti.Vector.field(3, real, ngf), ti.Vector.field(3, real, ngf)
+        self.geom_rot = ti.Matrix.field(3, 3, real, ngf)
+        self.geom_volume = ti.field(real, ngf)
+        self.gravity = ti.Vector.field(3, real, ())
+        self.root_pos = ti.Vector.field(3, real, ())
+        self.root_rot = ti.Matrix.field(3, 3, real, ())
+
+        self.parent.from_numpy(spec.parent.astype(np.int32))
+        self.jtype.from_numpy(spec.joint_type.astype(np.int32))
+        self.jpos.from_numpy(spec.joint_pos.astype(np.float64))
+        self.jrot.from_numpy(spec.joint_rot.astype(np.float64))
+        axis = spec.joint_axis.astype(np.float64).copy()
+        axis[0] = (0, 0, 1)
+        self.jaxis.from_numpy(axis)
+        self.lower.from_numpy(np.where(np.isfinite(spec.joint_lower), spec.joint_lower, 0.0))
+        self.upper.from_numpy(np.where(np.isfinite(spec.joint_upper), spec.joint_upper, 0.0))
+        self.has_lower.from_numpy(np.isfinite(spec.joint_lower).astype(np.int32))
+        self.has_upper.from_numpy(np.isfinite(spec.joint_upper).astype(np.int32))
+        self.damping.from_numpy(spec.joint_damping.astype(np.float64))
+        self.friction.from_numpy(spec.joint_friction.astype(np.float64))
+        self.max_torque.from_numpy(spec.joint_max_torque.astype(np.float64))
+        self.torque_scale.from_numpy(np.ones(nb))
+        self.mass.from_numpy(spec.body_mass.astype(np.float64))
+        self.com.from_numpy(spec.body_com.astype(np.float64))
+        self.inertia.from_numpy(spec.body_inertia.astype(np.float64))
+        self.mass_scale[None] = 1.0
+        for f, a in ((self.geom_body, spec.geom_body.astype(np.int32)), (self.geom_pos, spec.geom_pos),
+                     (self.geom_rot, spec.geom_rot), (self.geom_half, spec.geom_half),
+                     (self.geom_volume, spec.geom_volume)):
+            if ng:
+                f.from_numpy(np.asarray(a) if a.dtype == np.int32 else np.asarray(a, dtype=np.float64))
+        self.gravity[None] = self.params.gravity
+        self.root_pos[None] = spec.root_pos.tolist()
+        self.root_rot[None] = spec.root_rot.tolist()
+
+        bodies, centres, radii, _ = sphere_proxies(spec)
+        world = reference_body_poses(spec)
+        world_centres = np.array([world[0][b] + world[1][b] @ c for b, c in zip(bodies, centres)]).reshape(-1, 3)
+        pairs = self_collision_pairs(spec, bodies, centres, radii, world_centres)
+        self.num_spheres, self.num_pairs = len(bodies), len(pairs)
+        self.has_pairs = len(pairs) > 0 and self.params.self_collision
+        self.sphere_body = ti.field(ti.i32, max(len(bodies), 1))
+        self.sphere_pos = ti.Vector.field(3, real, max(len(bodies), 1))
+        self.sphere_radius = ti.field(real, max(len(bodies), 1))
+        self.pair = ti.Vector.field(2, ti.i32, max(len(pairs), 1))
+        if len(pairs):
+            self.sphere_body.from_numpy(bodies.astype(np.int32))
+            self.sphere_pos.from_numpy(centres.astype(np.float64))
+            self.sphere_radius.from_numpy(radii.astype(np.float64))
+            self.pair.from_numpy(pairs)
+
+    def set_max_torque(self, values) -> None:
+        """Set per-DoF max torques [N·m], shape (nj,)."""
+        values = np.asarray(values, dtype=np.float64)
+        if values.shape != (self.nj,) or np.any(values < 0) or not np.all(np.isfinite(values)):
+            raise ValueError(f"max torques must be {self.nj} finite non-negative values")
+        full = self.max_torque.to_numpy()
+        full[1:] = values
+        self.max_torque.from_numpy(full)
+
+    def set_mass_scale(self, scale: float) -> None:
+        """Scale every body's mass and inertia (e.g. 1.05 for the +5 % task)."""
+        if not (np.isfinite(scale) and scale > 0):
+            raise ValueError(f"mass scale must be finite and > 0, got {scale}")
+        self.mass_scale[None] = scale
+
+
+def reference_body_poses(spec: ModelSpec, q_joints=None):
+    """World positions (nb, 3) and rotations (nb, 3, 3) of the body frames at root pose and joint angles (numpy)."""
+    nb = spec.num_bodies
+    q_joints = np.zeros(nb - 1) if q_joints is None else q_joints
+    pos, rot = np.zeros((nb, 3)), np.zeros((nb, 3, 3))
+    pos[0], rot[0] = spec.root_pos, spec.root_rot
+    for b in range(1, nb):
+        p = spec.parent[b]
+        angle = q_joints[b - 1]
+        a = spec.joint_axis[b]
+        if spec.joint_type[b] == REVOLUTE:
+            K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+            Rj = spec.joint_rot[b] @ (np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K)
+            r = spec.joint_pos[b]
+        else:
+            Rj = spec.joint_rot[b]
+            r = spec.joint_pos[b] + spec.joint_rot[b] @ a * angle
+        rot[b] = rot[p] @ Rj
+        pos[b] = pos[p] + rot[p] @ r
+    return pos, rot

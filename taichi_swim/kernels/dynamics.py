@@ -1,0 +1,648 @@
+"""The batched simulator: state, control, per-body stages, fast and differentiable stepping.
+
+Per simulation step t -> t+1 the stages are
+  kinematics (root to leaves) -> forces (floor contact, self-collision, fluid) -> ABA init ->
+  ABA articulated inertias (leaves to root) -> accelerations (root to leaves) -> integration -> water.
+"""
+
+import numpy as np
+import taichi as ti
+import torch
+
+from .. import runtime
+from ..model_spec import PRISMATIC, REVOLUTE
+from .articulation import Model
+from .spatial import (axis_angle, cross_force, cross_motion, force_to_parent, inertia_mul, inertia_to_parent,
+                      motion_to_child, quat_to_mat, rigid_inertia, sigmoid, softplus, solve_spd6)
+
+
+@ti.data_oriented
+class Simulator:
+    """N environments of one model. ``time_len`` slots of state; step t reads slot t and writes slot t+1.
+
+    fluid: optional object with the water coupling interface (see ``taichi_swim.kernels.water``):
+    ``box_wrench(t, e, center, rot, half, v_origin, omega, origin) -> (force, torque)`` (world),
+    ``refresh_every`` (int), and for a grid: ``clear_sources_env``, ``step_env`` and the differentiable kernels.
+    """
+
+    def __init__(self, model: Model, num_envs: int, time_len: int = 11, fluid=None, requires_grad: bool = False):
+        if model.generation != runtime.generation():
+            raise RuntimeError("the Model was built before Taichi was re-initialised; build it again")
+        if not (isinstance(num_envs, (int, np.integer)) and num_envs >= 1):
+            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+        if time_len < 2:
+            raise ValueError("time_len must be at least 2")
+        self.model, self.N, self.T = model, int(num_envs), int(time_len)
+        self.fluid = fluid
+        self.requires_grad = requires_grad
+        real = runtime.real()
+        N, nb, nj, T = self.N, model.nb, model.nj, self.T
+        g = requires_grad
+        self.q = ti.field(real, (T, N, model.nq), needs_grad=g)
+        self.qd = ti.field(real, (T, N, model.nv), needs_grad=g)
+        self.tau = ti.field(real, (N, max(nj, 1)), needs_grad=g)
+        self.target = ti.field(real, (N, max(nj, 1)), needs_grad=g)
+        self.fluid_f = ti.Vector.field(3, real, (T, N, nb), needs_grad=g)
+        self.fluid_t = ti.Vector.field(3, real, (T, N, nb), needs_grad=g)
+        vec = lambda: ti.Vector.field(3, real, (N, nb), needs_grad=g)
+        mat = lambda: ti.Matrix.field(3, 3, real, (N, nb), needs_grad=g)
+        sca = lambda: ti.field(real, (N, nb), needs_grad=g)
+        self.E, self.r, self.Rw, self.pw = mat(), vec(), mat(), vec()
+        self.w, self.v, self.cw, self.cv = vec(), vec(), vec(), vec()
+        self.IA, self.IB, self.IC = mat(), mat(), mat()
+        self.pn, self.pf = vec(), vec()
+        self.Uw, self.Uv, self.D, self.u = vec(), vec(), sca(), sca()
+        self.tauj, self.arm = sca(), sca()          # joint torque and implicit joint inertia from _joint_torque
+        self.aw, self.av = vec(), vec()
+        self.ext_f, self.ext_t = vec(), vec()      # world force and torque about the body origin (contacts)
+        self.fl_f, self.fl_t = vec(), vec()        # fluid accumulators of the current refresh
+        self.user_f, self.user_t = vec(), vec()    # user external wrench (world, about the body origin)
+        self.qdd = ti.field(real, (N, model.nv), needs_grad=g)
+        self.bad = ti.field(ti.i32, N)
+        self.diag = ti.field(real, (N, 12))   # kinetic, potential, momentum (3), angular momentum (3), COM (3), mass
+        self.refresh_every = 1 if fluid is None else int(fluid.refresh_every)
+        self.has_fluid = fluid is not None
+        self.has_grid = fluid is not None and bool(fluid.has_grid)
+        self.reset_all()
+
+    # ------------------------------------------------------------------ per-body stages (funcs)
+    @ti.func
+    def _kin_root(self, t, e):
+        m = self.model
+        R = m.root_rot[None]
+        p = m.root_pos[None]
+        w = ti.Vector.zero(float, 3)
+        v = ti.Vector.zero(float, 3)
+        if ti.static(m.floating):
+            qw, qx, qy, qz = self.q[t, e, 3], self.q[t, e, 4], self.q[t, e, 5], self.q[t, e, 6]
+            inv = 1.0 / ti.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+            R = quat_to_mat(qw * inv, qx * inv, qy * inv, qz * inv)
+            p = ti.Vector([self.q[t, e, 0], self.q[t, e, 1], self.q[t, e, 2]])
+            v = R.transpose() @ ti.Vector([self.qd[t, e, 0], self.qd[t, e, 1], self.qd[t, e, 2]])
+            w = ti.Vector([self.qd[t, e, 3], self.qd[t, e, 4], self.qd[t, e, 5]])
+        self.Rw[e, 0] = R
+        self.pw[e, 0] = p
+        self.w[e, 0] = w
+        self.v[e, 0] = v
+        self.cw[e, 0] = ti.Vector.zero(float, 3)
+        self.cv[e, 0] = ti.Vector.zero(float, 3)
+        self._zero_body_forces(e, 0)
+
+    @ti.func
+    def _zero_body_forces(self, e, b):
+        self.ext_f[e, b] = ti.Vector.zero(float, 3)
+        self.ext_t[e, b] = ti.Vector.zero(float, 3)
+        self.fl_f[e, b] = ti.Vector.zero(float, 3)
+        self.fl_t[e, b] = ti.Vector.zero(float, 3)
+
+    @ti.func
+    def _joint_subspace(self, b):
+        m = self.model
+        sw = ti.Vector.zero(float, 3)
+        sv = ti.Vector.zero(float, 3)
+        if m.jtype[b] == REVOLUTE:
+            sw = m.jaxis[b]
+        else:
+            sv = m.jaxis[b]
+        return sw, sv
+
+    @ti.func
+    def _kin_body(self, t, e, b):
+        m = self.model
+        p = m.parent[b]
+        angle = self.q[t, e, m.q_off + b - 1]
+        rate = self.qd[t, e, m.v_off + b - 1]
+        Rj = m.jrot[b]
+        r = m.jpos[b]
+        if m.jtype[b] == REVOLUTE:
+            Rj = m.jrot[b] @ axis_angle(m.jaxis[b], angle)
+        else:
+            r = m.jpos[b] + m.jrot[b] @ m.jaxis[b] * angle
+        E = Rj.transpose()
+        Rp = self.Rw[e, p]
+        self.E[e, b] = E
+        self.r[e, b] = r
+        self.Rw[e, b] = Rp @ Rj
+        self.pw[e, b] = self.pw[e, p] + Rp @ r
+        sw, sv = self._joint_subspace(b)
+        w, v = motion_to_child(E, r, self.w[e, p], self.v[e, p])
+        w += sw * rate
+        v += sv * rate
+        self.w[e, b] = w
+        self.v[e, b] = v
+        cw, cv = cross_motion(w, v, sw * rate, sv * rate)
+        self.cw[e, b] = cw
+        self.cv[e, b] = cv
+        self._zero_body_forces(e, b)
+
+    @ti.func
+    def _point_velocity(self, e, b, point):
+        """World velocity of a world point rigidly attached to body b."""
+        R = self.Rw[e, b]
+        return R @ self.v[e, b] + (R @ self.w[e, b]).cross(point - self.pw[e, b])
+
+    @ti.func
+    def _floor_contact_geom(self, e, g):
+        m = self.model
+        b = m.geom_body[g]
+        R = self.Rw[e, b] @ m.geom_rot[g]
+        c = self.pw[e, b] + self.Rw[e, b] @ m.geom_pos[g]
+        h = m.geom_half[g]
+        for k in ti.static(range(8)):
+            sx = ti.static(1.0 if (k & 1) else -1.0)
+            sy = ti.static(1.0 if (k & 2) else -1.0)
+            sz = ti.static(1.0 if (k & 4) else -1.0)
+            corner = c + R @ ti.Vector([sx * h[0], sy * h[1], sz * h[2]])
+            pen = m.params.floor_height - corner[2]
+            if pen > -10.0 * m.params.contact_width:
+                vel = self._point_velocity(e, b, corner)
+                depth = softplus(pen, m.params.contact_width)
+                fn = m.params.contact_stiffness * depth - m.params.contact_damping * vel[2] * sigmoid(pen, m.params.contact_width)
+                fn = ti.max(fn, 0.0)
+                vt = ti.Vector([vel[0], vel[1], 0.0])
+                ft = -m.params.contact_friction * fn * vt / ti.sqrt(vt.norm_sqr() + m.params.contact_slip_velocity ** 2)
+                force = ft + ti.Vector([0.0, 0.0, fn])
+                self.ext_f[e, b] += force
+                self.ext_t[e, b] += (corner - self.pw[e, b]).cross(force)
+
+    @ti.func
+    def _self_collision_pair(self, e, k):
+        m = self.model
+        i, j = m.pair[k][0], m.pair[k][1]
+        a, b = m.sphere_body[i], m.sphere_body[j]
+        ca = self.pw[e, a] + self.Rw[e, a] @ m.sphere_pos[i]
+        cb = self.pw[e, b] + self.Rw[e, b] @ m.sphere_pos[j]
+        d = cb - ca
+        dist = ti.sqrt(d.norm_sqr() + 1e-12)
+        pen = m.sphere_radius[i] + m.sphere_radius[j] - dist
+        if pen > 0:
+            n = d / dist
+            vrel = self._point_velocity(e, b, cb) - self._point_velocity(e, a, ca)
+            fn = ti.max(m.params.self_stiffness * pen - m.params.self_damping * vrel.dot(n), 0.0)
+            f = fn * n
+            self.ext_f[e, b] += f
+            self.ext_t[e, b] += (cb - self.pw[e, b]).cross(f)
+            self.ext_f[e, a] -= f
+            self.ext_t[e, a] -= (ca - self.pw[e, a]).cross(f)
+
+    @ti.func
+    def _fluid_geom(self, t, e, g):
+        m = self.model
+        b = m.geom_body[g]
+        R = self.Rw[e, b] @ m.geom_rot[g]
+        c = self.pw[e, b] + self.Rw[e, b] @ m.geom_pos[g]
+        Rb = self.Rw[e, b]
+        f, tq = self.fluid.box_wrench(t, e, c, R, m.geom_half[g], Rb @ self.v[e, b], Rb @ self.w[e, b],
+                                      self.pw[e, b])
+        self.fl_f[e, b] += f
+        self.fl_t[e, b] += tq
+
+    @ti.func
+    def _fluid_commit(self, t, e, b):
+        """Fluid wrench of slot t: freshly computed on refresh steps, held from slot t-1 otherwise."""
+        if t % self.refresh_every == 0:
+            self.fluid_f[t, e, b] = self.fl_f[e, b]
+            self.fluid_t[t, e, b] = self.fl_t[e, b]
+        else:
+            self.fluid_f[t, e, b] = self.fluid_f[t - 1, e, b]
+            self.fluid_t[t, e, b] = self.fluid_t[t - 1, e, b]
+
+    @ti.func
+    def _joint_torque(self, t, e, b):
+        """Joint torque with implicit parts folded into (explicit torque, added joint inertia)."""
+        m = self.model
+        dt = m.params.dt
+        j = b - 1
+        angle = self.q[t, e, m.q_off + j]
+        rate = self.qd[t, e, m.v_off + j]
+        tmax = m.max_torque[b] * m.torque_scale[b]
+        predicted = angle + dt * rate
+        tau = 0.0
+        arm = m.damping[b] * dt
+        tau -= m.damping[b] * rate
+        tau -= m.friction[b] * ti.tanh(rate / m.params.friction_velocity)
+        if ti.static(m.params.position_control):
+            kp = m.params.kp_per_max_torque * tmax
+            kd = m.params.kd_per_kp * kp
+            raw = self.tau[e, j] + kp * (self.target[e, j] - predicted) - kd * rate
+            x = raw / (tmax + 1e-9)
+            th = ti.tanh(x)
+            tau += tmax * th
+            arm += (1.0 - th * th) * (kp * dt * dt + kd * dt)
+        else:
+            limit = tmax
+            if ti.static(m.params.torque_speed_limit > 0):
+                limit = tmax / (1.0 + (rate / m.params.torque_speed_limit) ** 2)
+            tau += ti.min(ti.max(self.tau[e, j], -limit), limit)
+        kl = m.params.limit_stiffness_per_max_torque * m.max_torque[b]
+        cl = m.params.limit_damping_per_max_torque * m.max_torque[b]
+        if m.has_upper[b] and angle > m.upper[b]:
+            tau -= kl * (predicted - m.upper[b]) + cl * rate
+            arm += kl * dt * dt + cl * dt
+        if m.has_lower[b] and angle < m.lower[b]:
+            tau -= kl * (predicted - m.lower[b]) + cl * rate
+            arm += kl * dt * dt + cl * dt
+        return tau, arm
+
+    @ti.func
+    def _aba_init(self, t, e, b):
+        m = self.model
+        s = m.mass_scale[None]
+        mass = m.mass[b] * s
+        A, B, C = rigid_inertia(mass, m.com[b], m.inertia[b] * s)
+        self.IA[e, b] = A
+        self.IB[e, b] = B
+        self.IC[e, b] = C
+        w, v = self.w[e, b], self.v[e, b]
+        hn, hf = inertia_mul(A, B, C, w, v)
+        pn, pf = cross_force(w, v, hn, hf)
+        R = self.Rw[e, b]
+        com_w = R @ m.com[b]
+        fw = mass * m.gravity[None] + self.ext_f[e, b] + self.fluid_f[t, e, b] + self.user_f[e, b]
+        tw = com_w.cross(mass * m.gravity[None]) + self.ext_t[e, b] + self.fluid_t[t, e, b] + self.user_t[e, b]
+        self.pn[e, b] = pn - R.transpose() @ tw
+        self.pf[e, b] = pf - R.transpose() @ fw
+        if b > 0:
+            tau, arm = self._joint_torque(t, e, b)
+            self.tauj[e, b] = tau
+            self.arm[e, b] = arm
+
+    @ti.func
+    def _aba_inertia_body(self, e, b):
+        """Leaves-to-root pass for body b > 0: project out its joint and add it to the parent."""
+        sw, sv = self._joint_subspace(b)
+        A, B, C = self.IA[e, b], self.IB[e, b], self.IC[e, b]
+        Uw, Uv = inertia_mul(A, B, C, sw, sv)
+        D = sw.dot(Uw) + sv.dot(Uv) + self.arm[e, b]
+        u = self.tauj[e, b] - sw.dot(self.pn[e, b]) - sv.dot(self.pf[e, b])
+        self.Uw[e, b] = Uw
+        self.Uv[e, b] = Uv
+        self.D[e, b] = D
+        self.u[e, b] = u
+        Aa = A - Uw.outer_product(Uw) / D
+        Ba = B - Uw.outer_product(Uv) / D
+        Ca = C - Uv.outer_product(Uv) / D
+        cw, cv = self.cw[e, b], self.cv[e, b]
+        bn, bf = inertia_mul(Aa, Ba, Ca, cw, cv)
+        pn = self.pn[e, b] + bn + Uw * (u / D)
+        pf = self.pf[e, b] + bf + Uv * (u / D)
+        E, r = self.E[e, b], self.r[e, b]
+        Ap, Bp, Cp = inertia_to_parent(E, r, Aa, Ba, Ca)
+        n_p, f_p = force_to_parent(E, r, pn, pf)
+        p = self.model.parent[b]
+        self.IA[e, p] += Ap
+        self.IB[e, p] += Bp
+        self.IC[e, p] += Cp
+        self.pn[e, p] += n_p
+        self.pf[e, p] += f_p
+
+    @ti.func
+    def _aba_root_acc(self, e):
+        m = self.model
+        aw = ti.Vector.zero(float, 3)
+        av = ti.Vector.zero(float, 3)
+        if ti.static(m.floating):
+            aw, av = solve_spd6(self.IA[e, 0], self.IB[e, 0], self.IC[e, 0], -self.pn[e, 0], -self.pf[e, 0])
+            acc = self.Rw[e, 0] @ (av + self.w[e, 0].cross(self.v[e, 0]))   # classical, world frame
+            for k in ti.static(range(3)):
+                self.qdd[e, k] = acc[k]
+                self.qdd[e, 3 + k] = aw[k]
+        self.aw[e, 0] = aw
+        self.av[e, 0] = av
+
+    @ti.func
+    def _aba_acc_body(self, e, b):
+        m = self.model
+        p = m.parent[b]
+        aw, av = motion_to_child(self.E[e, b], self.r[e, b], self.aw[e, p], self.av[e, p])
+        aw += self.cw[e, b]
+        av += self.cv[e, b]
+        acc = (self.u[e, b] - self.Uw[e, b].dot(aw) - self.Uv[e, b].dot(av)) / self.D[e, b]
+        sw, sv = self._joint_subspace(b)
+        self.aw[e, b] = aw + sw * acc
+        self.av[e, b] = av + sv * acc
+        self.qdd[e, m.v_off + b - 1] = acc
+
+    @ti.func
+    def _integrate_dof(self, t, e, k):
+        """Semi-implicit Euler for joint DoF k."""
+        m = self.model
+        dt = m.params.dt
+        vel = self.qd[t, e, m.v_off + k] + dt * self.qdd[e, m.v_off + k]
+        self.qd[t + 1, e, m.v_off + k] = vel
+        self.q[t + 1, e, m.q_off + k] = self.q[t, e, m.q_off + k] + dt * vel
+
+    @ti.func
+    def _integrate_root(self, t, e):
+        m = self.model
+        dt = m.params.dt
+        if ti.static(m.floating):
+            v = ti.Vector([self.qd[t, e, k] + dt * self.qdd[e, k] for k in ti.static(range(3))])
+            w = ti.Vector([self.qd[t, e, 3 + k] + dt * self.qdd[e, 3 + k] for k in ti.static(range(3))])
+            for k in ti.static(range(3)):
+                self.qd[t + 1, e, k] = v[k]
+                self.qd[t + 1, e, 3 + k] = w[k]
+            pos = self.pw[e, 0] + dt * v
+            for k in ti.static(range(3)):
+                self.q[t + 1, e, k] = pos[k]
+            qw, qx, qy, qz = self.q[t, e, 3], self.q[t, e, 4], self.q[t, e, 5], self.q[t, e, 6]
+            h = 0.5 * dt
+            nw = qw - h * (qx * w[0] + qy * w[1] + qz * w[2])
+            nx = qx + h * (qw * w[0] + qy * w[2] - qz * w[1])
+            ny = qy + h * (qw * w[1] + qz * w[0] - qx * w[2])
+            nz = qz + h * (qw * w[2] + qx * w[1] - qy * w[0])
+            inv = 1.0 / ti.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+            self.q[t + 1, e, 3] = nw * inv
+            self.q[t + 1, e, 4] = nx * inv
+            self.q[t + 1, e, 5] = ny * inv
+            self.q[t + 1, e, 6] = nz * inv
+
+    # ------------------------------------------------------------------ fast path
+    @ti.func
+    def _step_env(self, t, e):
+        m = self.model
+        self._kin_root(t, e)
+        for b in range(1, m.nb):
+            self._kin_body(t, e, b)
+        if ti.static(m.params.floor):
+            for g in range(m.ng):
+                self._floor_contact_geom(e, g)
+        if ti.static(m.has_pairs):
+            for k in range(m.num_pairs):
+                self._self_collision_pair(e, k)
+        if ti.static(self.has_fluid):
+            if t % self.refresh_every == 0:
+                if ti.static(self.has_grid):
+                    self.fluid.clear_sources_env(t, e)
+                for g in range(m.ng):
+                    self._fluid_geom(t, e, g)
+        for b in range(m.nb):
+            self._fluid_commit(t, e, b)
+            self._aba_init(t, e, b)
+        for i in range(m.nb - 1):
+            self._aba_inertia_body(e, m.nb - 1 - i)
+        self._aba_root_acc(e)
+        for b in range(1, m.nb):
+            self._aba_acc_body(e, b)
+        for k in range(m.nj):
+            self._integrate_dof(t, e, k)
+        self._integrate_root(t, e)
+        if ti.static(self.has_grid):
+            self.fluid.step_env(t, e, ti.static(m.params.dt))
+
+    @ti.kernel
+    def _fast_steps(self, t0: ti.i32, steps: ti.i32):
+        for e in range(self.N):
+            for s in range(steps):
+                self._step_env(t0 + s, e)
+
+    def steps(self, t0: int, count: int) -> None:
+        """Advance all envs ``count`` steps from slot t0 (fast path, one launch; not differentiable)."""
+        if t0 < 0 or t0 + count >= self.T + (0 if count else 1):
+            raise ValueError(f"steps {t0}..{t0 + count} exceed the {self.T} time slots")
+        self._fast_steps(t0, count)
+
+    # ------------------------------------------------------------------ differentiable path kernels
+    @ti.kernel
+    def k_kin_root(self, t: ti.i32):
+        for e in range(self.N):
+            self._kin_root(t, e)
+
+    @ti.kernel
+    def k_kin_level(self, t: ti.i32, level: ti.i32, count: ti.i32):
+        for e, i in ti.ndrange(self.N, count):
+            self._kin_body(t, e, self.model.level_body[level, i])
+
+    @ti.kernel
+    def k_floor(self):
+        for e, g in ti.ndrange(self.N, self.model.ng):
+            self._floor_contact_geom(e, g)
+
+    @ti.kernel
+    def k_self_collision(self):
+        for e, k in ti.ndrange(self.N, self.model.num_pairs):
+            self._self_collision_pair(e, k)
+
+    @ti.kernel
+    def k_fluid(self, t: ti.i32):
+        for e, g in ti.ndrange(self.N, self.model.ng):
+            self._fluid_geom(t, e, g)
+
+    @ti.kernel
+    def k_aba_init(self, t: ti.i32):
+        for e, b in ti.ndrange(self.N, self.model.nb):
+            self._fluid_commit(t, e, b)
+            self._aba_init(t, e, b)
+
+    @ti.kernel
+    def k_aba_inertia_level(self, level: ti.i32, count: ti.i32):
+        for e, i in ti.ndrange(self.N, count):
+            self._aba_inertia_body(e, self.model.level_body[level, i])
+
+    @ti.kernel
+    def k_aba_root(self):
+        for e in range(self.N):
+            self._aba_root_acc(e)
+
+    @ti.kernel
+    def k_aba_acc_level(self, level: ti.i32, count: ti.i32):
+        for e, i in ti.ndrange(self.N, count):
+            self._aba_acc_body(e, self.model.level_body[level, i])
+
+    @ti.kernel
+    def k_integrate(self, t: ti.i32):
+        for e, k in ti.ndrange(self.N, self.model.nj):
+            self._integrate_dof(t, e, k)
+        for e in range(self.N):
+            self._integrate_root(t, e)
+
+    def step_launches(self, t: int) -> list:
+        """The differentiable path of step t as a list of (kernel, args) launches, in order."""
+        m = self.model
+        launches = [(self.k_kin_root, (t,))]
+        for d in range(1, m.num_levels):
+            launches.append((self.k_kin_level, (t, d, len(m.levels[d]))))
+        if m.params.floor:
+            launches.append((self.k_floor, ()))
+        if m.has_pairs:
+            launches.append((self.k_self_collision, ()))
+        if self.fluid is not None and t % self.refresh_every == 0:
+            if self.fluid.has_grid:
+                launches.append((self.fluid.clear_sources, (t,)))
+            launches.append((self.k_fluid, (t,)))
+        launches.append((self.k_aba_init, (t,)))
+        for d in range(m.num_levels - 1, 0, -1):
+            launches.append((self.k_aba_inertia_level, (d, len(m.levels[d]))))
+        launches.append((self.k_aba_root, ()))
+        for d in range(1, m.num_levels):
+            launches.append((self.k_aba_acc_level, (d, len(m.levels[d]))))
+        launches.append((self.k_integrate, (t,)))
+        if self.fluid is not None and self.fluid.has_grid:
+            launches.extend(self.fluid.step_launches(t, m.params.dt))
+        return launches
+
+    def step_diff(self, t: int) -> None:
+        """Step t -> t+1 through the differentiable kernels (same result as the fast path)."""
+        for kernel, args in self.step_launches(t):
+            kernel(*args)
+
+    @ti.kernel
+    def _zero_intermediate_grads(self):
+        for e, b in ti.ndrange(self.N, self.model.nb):
+            for f in ti.static(self._intermediate_vector_fields()):
+                f.grad[e, b] = ti.Vector.zero(float, 3)
+            for f in ti.static(self._intermediate_matrix_fields()):
+                f.grad[e, b] = ti.Matrix.zero(float, 3, 3)
+            for f in ti.static([self.D, self.u, self.tauj, self.arm]):
+                f.grad[e, b] = 0.0
+        for e, k in ti.ndrange(self.N, self.model.nv):
+            self.qdd.grad[e, k] = 0.0
+
+    def _intermediate_vector_fields(self):
+        return [self.r, self.pw, self.w, self.v, self.cw, self.cv, self.pn, self.pf, self.Uw, self.Uv, self.aw,
+                self.av, self.ext_f, self.ext_t, self.fl_f, self.fl_t]
+
+    def _intermediate_matrix_fields(self):
+        return [self.E, self.Rw, self.IA, self.IB, self.IC]
+
+    def backward_step(self, t: int) -> None:
+        """Reverse-mode through step t: recompute its intermediates from slot t, then run the adjoints.
+
+        Gradients w.r.t. slot t+1 (``q.grad[t+1]`` ...) must be set; they are propagated into slot t,
+        the control fields and the model parameters (accumulated).
+        """
+        launches = self.step_launches(t)
+        for kernel, args in launches:
+            kernel(*args)
+        self._zero_intermediate_grads()
+        if self.fluid is not None and self.fluid.has_grid:
+            self.fluid.zero_intermediate_grads()
+        for kernel, args in reversed(launches):
+            kernel.grad(*args)
+
+    @ti.kernel
+    def _diagnostics(self, t: ti.i32):
+        m = self.model
+        for e in range(self.N):
+            self._kin_root(t, e)
+            for b in range(1, m.nb):
+                self._kin_body(t, e, b)
+            for k in ti.static(range(12)):
+                self.diag[e, k] = 0.0
+            for b in range(m.nb):
+                mass = m.mass[b] * m.mass_scale[None]
+                R = self.Rw[e, b]
+                com = self.pw[e, b] + R @ m.com[b]
+                w = R @ self.w[e, b]
+                vcom = R @ self.v[e, b] + w.cross(R @ m.com[b])
+                Iw = R @ (m.inertia[b] * m.mass_scale[None]) @ R.transpose()
+                self.diag[e, 0] += 0.5 * mass * vcom.norm_sqr() + 0.5 * w.dot(Iw @ w)
+                self.diag[e, 1] += -mass * m.gravity[None].dot(com)
+                h = mass * vcom
+                L = com.cross(h) + Iw @ w
+                for k in ti.static(range(3)):
+                    self.diag[e, 2 + k] += h[k]
+                    self.diag[e, 5 + k] += L[k]
+                    self.diag[e, 8 + k] += mass * com[k]
+                self.diag[e, 11] += mass
+            for k in ti.static(range(3)):
+                self.diag[e, 8 + k] /= self.diag[e, 11]
+
+    def diagnostics(self, t: int) -> dict:
+        """Per-env physics diagnostics of slot t: kinetic/potential energy [J], linear momentum [kg·m/s],
+        angular momentum about the world origin [kg·m²/s], COM [m], total mass [kg]. Overwrites kinematics."""
+        self._diagnostics(t)
+        d = self.diag.to_numpy()
+        return {"kinetic": d[:, 0], "potential": d[:, 1], "energy": d[:, 0] + d[:, 1], "momentum": d[:, 2:5],
+                "angular_momentum": d[:, 5:8], "com": d[:, 8:11], "mass": d[:, 11]}
+
+    # ------------------------------------------------------------------ state access
+    def reset_all(self) -> None:
+        """Every env to the model's reference pose (root at ``spec.root_pos``, joints 0, at rest)."""
+        q0 = self.default_q()
+        self.set_state(0, np.tile(q0, (self.N, 1)), np.zeros((self.N, self.model.nv)))
+        self.tau.fill(0)
+        self.target.fill(0)
+        for f in (self.user_f, self.user_t, self.fluid_f, self.fluid_t):
+            f.fill(0)
+
+    def default_q(self) -> np.ndarray:
+        """(nq,) reference configuration."""
+        m = self.model
+        q0 = np.zeros(m.nq)
+        if m.floating:
+            q0[:3] = m.spec.root_pos
+            q0[3:7] = _mat_to_quat(m.spec.root_rot)
+        return q0
+
+    def set_state(self, t: int, q, qd, envs=None) -> None:
+        """Write q (n, nq) and qd (n, nv) into slot t for the listed envs (default all)."""
+        q, qd = np.asarray(q, dtype=np.float64), np.asarray(qd, dtype=np.float64)
+        allq, allqd = self.q.to_numpy(), self.qd.to_numpy()
+        idx = np.arange(self.N) if envs is None else np.asarray(envs)
+        allq[t, idx], allqd[t, idx] = q, qd
+        self.q.from_numpy(allq)
+        self.qd.from_numpy(allqd)
+
+    def get_q(self, t: int) -> np.ndarray:
+        """(N, nq) copy of slot t."""
+        return self.q.to_numpy()[t]
+
+    def get_qd(self, t: int) -> np.ndarray:
+        """(N, nv) copy of slot t."""
+        return self.qd.to_numpy()[t]
+
+    def set_control(self, tau=None, target=None) -> None:
+        """Feed-forward torques and/or PD targets, each (N, nj)."""
+        if tau is not None:
+            self.tau.from_numpy(np.asarray(tau, dtype=np.float64).reshape(self.N, -1))
+        if target is not None:
+            self.target.from_numpy(np.asarray(target, dtype=np.float64).reshape(self.N, -1))
+
+    def body_poses(self):
+        """World body-frame positions (N, nb, 3) and rotations (N, nb, 3, 3) from the last kinematics pass."""
+        return self.pw.to_numpy(), self.Rw.to_numpy()
+
+    def torch_state(self, t: int):
+        """q, qd of slot t as torch tensors (copies)."""
+        return self.q.to_torch()[t], self.qd.to_torch()[t]
+
+    @ti.kernel
+    def copy_slot(self, src: ti.i32, dst: ti.i32):
+        """Copy state (and held fluid wrench) from slot src to slot dst."""
+        for e, k in ti.ndrange(self.N, self.model.nq):
+            self.q[dst, e, k] = self.q[src, e, k]
+        for e, k in ti.ndrange(self.N, self.model.nv):
+            self.qd[dst, e, k] = self.qd[src, e, k]
+        for e, b in ti.ndrange(self.N, self.model.nb):
+            self.fluid_f[dst, e, b] = self.fluid_f[src, e, b]
+            self.fluid_t[dst, e, b] = self.fluid_t[src, e, b]
+
+    @ti.kernel
+    def _check(self, t: ti.i32, qd_limit: ti.f64):
+        for e in range(self.N):
+            self.bad[e] = 0
+        for e, k in ti.ndrange(self.N, self.model.nq):
+            x = self.q[t, e, k]
+            if not (ti.abs(x) < 1e3):      # false for NaN and inf
+                self.bad[e] = 1
+        for e, k in ti.ndrange(self.N, self.model.nv):
+            x = self.qd[t, e, k]
+            if not (ti.abs(x) < qd_limit):
+                self.bad[e] = 1
+
+    def blown_up(self, t: int, qd_limit: float = 200.0) -> np.ndarray:
+        """(N,) bool: envs whose slot-t state is non-finite, absurdly far, or faster than ``qd_limit``."""
+        self._check(t, qd_limit)
+        return self.bad.to_numpy().astype(bool)
+
+
+def _mat_to_quat(R) -> np.ndarray:
+    """Unit quaternion (w, x, y, z) of a rotation matrix."""
+    R = np.asarray(R, dtype=np.float64)
+    w = np.sqrt(max(0.0, 1.0 + R[0, 0] + R[1, 1] + R[2, 2])) / 2
+    x = np.copysign(np.sqrt(max(0.0, 1.0 + R[0, 0] - R[1, 1] - R[2, 2])) / 2, R[2, 1] - R[1, 2])
+    y = np.copysign(np.sqrt(max(0.0, 1.0 - R[0, 0] + R[1, 1] - R[2, 2])) / 2, R[0, 2] - R[2, 0])
+    z = np.copysign(np.sqrt(max(0.0, 1.0 - R[0, 0] - R[1, 1] + R[2, 2])) / 2, R[1, 0] - R[0, 1])
+    q = np.array([w, x, y, z])
+    return q / np.linalg.norm(q)
