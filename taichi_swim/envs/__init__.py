@@ -1,0 +1,21 @@
+"""Gymnasium registration of the swimming tasks.
+
+``gymnasium.make("taichi_swim/HumanoidFloat-v0")`` gives a single env;
+``gymnasium.make_vec(id, num_envs=N, vectorization_mode="vector_entry_point")`` the native batched one.
+"""
+from gymnasium.envs.registration import register, registry
+
+from .swim import REWARD_PRESETS, REWARD_TERMS, SwimConfig, SwimEnv, SwimVectorEnv
+
+TASKS = {
+    "taichi_swim/HumanoidFloat-v0": dict(task="float"),
+    "taichi_swim/HumanoidSwimForward-v0": dict(task="forward"),
+}
+
+for _id, _kwargs in TASKS.items():
+    if _id not in registry:
+        register(id=_id, entry_point="taichi_swim.envs.swim:SwimEnv",
+                 vector_entry_point="taichi_swim.envs.swim:SwimVectorEnv", kwargs=_kwargs,
+                 max_episode_steps=None, disable_env_checker=False)
+
+__all__ = ["SwimConfig", "SwimEnv", "SwimVectorEnv", "REWARD_PRESETS", "REWARD_TERMS", "TASKS"]

@@ -89,22 +89,24 @@ class SimParams:
 
 
 def sphere_proxies(spec: ModelSpec):
-    """Spheres covering each box geom along its longest axis: (geom body, centre in body frame, radius)."""
-    bodies, centres, radii, geoms = [], [], [], []
+    """Spheres covering each box geom: one, or two along the longest axis of an elongated box.
+
+    Returns (body (ns,), centre in the body frame (ns, 3), radius (ns,)). Radius = middle half extent.
+    """
+    bodies, centres, radii = [], [], []
     for g in range(len(spec.geom_body)):
         half = spec.geom_half[g]
         axis = int(np.argmax(half))
         radius = float(np.sort(half)[1])
-        count = max(1, int(np.ceil(half[axis] / max(radius, 1e-6))))
-        span = max(half[axis] - radius, 0.0)
-        for k in range(count):
+        span = half[axis] - radius
+        offsets = [0.0] if span < 0.5 * radius else [-span, span]
+        for off in offsets:
             offset = np.zeros(3)
-            offset[axis] = 0.0 if count == 1 else -span + 2 * span * k / (count - 1)
+            offset[axis] = off
             bodies.append(int(spec.geom_body[g]))
             centres.append(spec.geom_pos[g] + spec.geom_rot[g] @ offset)
             radii.append(radius)
-            geoms.append(g)
-    return (np.array(bodies, dtype=np.int64), np.array(centres).reshape(-1, 3), np.array(radii), np.array(geoms, dtype=np.int64))
+    return np.array(bodies, dtype=np.int64), np.array(centres).reshape(-1, 3), np.array(radii)
 
 
 def massive_ancestor(spec: ModelSpec, b: int) -> int:
@@ -115,14 +117,25 @@ def massive_ancestor(spec: ModelSpec, b: int) -> int:
     return int(p)
 
 
-def self_collision_pairs(spec: ModelSpec, bodies, centres, radii, world_centres):
-    """Sphere pairs on different, non-adjacent massive links that do not overlap in the reference pose."""
+def massive_depth_gap(spec: ModelSpec, a: int, b: int) -> int:
+    """Number of massive links on the tree path between links a and b (0 = adjacent or the same)."""
+    def chain(x):
+        out = [x]
+        while x > 0:
+            x = massive_ancestor(spec, x)
+            out.append(x)
+        return out
+    ca, cb = chain(a), chain(b)
+    common = next(x for x in ca if x in cb)
+    return max(ca.index(common) + cb.index(common) - 1, 0)
+
+
+def self_collision_pairs(spec: ModelSpec, bodies, radii, world_centres):
+    """Sphere pairs on links at least two massive links apart that do not touch in the reference pose."""
     pairs = []
-    n = len(bodies)
-    for i in range(n):
-        for j in range(i + 1, n):
-            a, b = int(bodies[i]), int(bodies[j])
-            if a == b or massive_ancestor(spec, a) == b or massive_ancestor(spec, b) == a:
+    for i in range(len(bodies)):
+        for j in range(i + 1, len(bodies)):
+            if massive_depth_gap(spec, int(bodies[i]), int(bodies[j])) < 2:
                 continue
             gap = np.linalg.norm(world_centres[i] - world_centres[j]) - radii[i] - radii[j]
             if gap > 0.01:
@@ -209,10 +222,10 @@ class Model:
         self.root_pos[None] = spec.root_pos.tolist()
         self.root_rot[None] = spec.root_rot.tolist()
 
-        bodies, centres, radii, _ = sphere_proxies(spec)
+        bodies, centres, radii = sphere_proxies(spec)
         world = reference_body_poses(spec)
         world_centres = np.array([world[0][b] + world[1][b] @ c for b, c in zip(bodies, centres)]).reshape(-1, 3)
-        pairs = self_collision_pairs(spec, bodies, centres, radii, world_centres)
+        pairs = self_collision_pairs(spec, bodies, radii, world_centres)
         self.num_spheres, self.num_pairs = len(bodies), len(pairs)
         self.has_pairs = len(pairs) > 0 and self.params.self_collision
         self.sphere_body = ti.field(ti.i32, max(len(bodies), 1))
@@ -224,6 +237,17 @@ class Model:
             self.sphere_pos.from_numpy(centres.astype(np.float64))
             self.sphere_radius.from_numpy(radii.astype(np.float64))
             self.pair.from_numpy(pairs)
+
+    def reload_inertia(self, spec: ModelSpec) -> None:
+        """Load masses, COMs, inertias and joint parameters of ``spec`` (same tree) into the fields."""
+        if spec.num_bodies != self.nb or len(spec.geom_body) != self.ng:
+            raise ValueError("reload_inertia needs a model with the same tree and geoms")
+        self.mass.from_numpy(spec.body_mass.astype(np.float64))
+        self.com.from_numpy(spec.body_com.astype(np.float64))
+        self.inertia.from_numpy(spec.body_inertia.astype(np.float64))
+        self.max_torque.from_numpy(spec.joint_max_torque.astype(np.float64))
+        self.damping.from_numpy(spec.joint_damping.astype(np.float64))
+        self.spec = spec
 
     def set_max_torque(self, values) -> None:
         """Set per-DoF max torques [N·m], shape (nj,)."""

@@ -143,27 +143,29 @@ class Simulator:
 
     @ti.func
     def _floor_contact_geom(self, e, g):
+        """Penalty contact of the 8 corners of geom g's box with the floor plane (skipped when far above)."""
         m = self.model
         b = m.geom_body[g]
         R = self.Rw[e, b] @ m.geom_rot[g]
         c = self.pw[e, b] + self.Rw[e, b] @ m.geom_pos[g]
         h = m.geom_half[g]
-        for k in ti.static(range(8)):
-            sx = ti.static(1.0 if (k & 1) else -1.0)
-            sy = ti.static(1.0 if (k & 2) else -1.0)
-            sz = ti.static(1.0 if (k & 4) else -1.0)
-            corner = c + R @ ti.Vector([sx * h[0], sy * h[1], sz * h[2]])
-            pen = m.params.floor_height - corner[2]
-            if pen > -10.0 * m.params.contact_width:
-                vel = self._point_velocity(e, b, corner)
-                depth = softplus(pen, m.params.contact_width)
-                fn = m.params.contact_stiffness * depth - m.params.contact_damping * vel[2] * sigmoid(pen, m.params.contact_width)
-                fn = ti.max(fn, 0.0)
-                vt = ti.Vector([vel[0], vel[1], 0.0])
-                ft = -m.params.contact_friction * fn * vt / ti.sqrt(vt.norm_sqr() + m.params.contact_slip_velocity ** 2)
-                force = ft + ti.Vector([0.0, 0.0, fn])
-                self.ext_f[e, b] += force
-                self.ext_t[e, b] += (corner - self.pw[e, b]).cross(force)
+        if c[2] - h.norm() < m.params.floor_height + 10.0 * m.params.contact_width:
+            for k in range(8):
+                sign = ti.Vector([float(k & 1), float((k >> 1) & 1), float((k >> 2) & 1)]) * 2.0 - 1.0
+                corner = c + R @ (sign * h)
+                pen = m.params.floor_height - corner[2]
+                if pen > -10.0 * m.params.contact_width:
+                    vel = self._point_velocity(e, b, corner)
+                    depth = softplus(pen, m.params.contact_width)
+                    fn = (m.params.contact_stiffness * depth
+                          - m.params.contact_damping * vel[2] * sigmoid(pen, m.params.contact_width))
+                    fn = ti.max(fn, 0.0)
+                    vt = ti.Vector([vel[0], vel[1], 0.0])
+                    ft = -m.params.contact_friction * fn * vt / ti.sqrt(vt.norm_sqr()
+                                                                       + m.params.contact_slip_velocity ** 2)
+                    force = ft + ti.Vector([0.0, 0.0, fn])
+                    self.ext_f[e, b] += force
+                    self.ext_t[e, b] += (corner - self.pw[e, b]).cross(force)
 
     @ti.func
     def _self_collision_pair(self, e, k):
@@ -358,46 +360,70 @@ class Simulator:
             self.q[t + 1, e, 6] = nz * inv
 
     # ------------------------------------------------------------------ fast path
-    @ti.func
-    def _step_env(self, t, e):
+    # Three kernels per step, each over all envs with the bodies of one env looped serially in one thread
+    # (one fused kernel compiles super-linearly slower and gains little once launches are per step).
+    @ti.kernel
+    def _fast_kinematics_forces(self, t: ti.i32):
         m = self.model
-        self._kin_root(t, e)
-        for b in range(1, m.nb):
-            self._kin_body(t, e, b)
-        if ti.static(m.params.floor):
-            for g in range(m.ng):
-                self._floor_contact_geom(e, g)
-        if ti.static(m.has_pairs):
-            for k in range(m.num_pairs):
-                self._self_collision_pair(e, k)
-        if ti.static(self.has_fluid):
-            if t % self.refresh_every == 0:
-                if ti.static(self.has_grid):
-                    self.fluid.clear_sources_env(t, e)
+        for e in range(self.N):
+            self._kin_root(t, e)
+            for b in range(1, m.nb):
+                self._kin_body(t, e, b)
+            if ti.static(m.params.floor):
                 for g in range(m.ng):
-                    self._fluid_geom(t, e, g)
-        for b in range(m.nb):
-            self._fluid_commit(t, e, b)
-            self._aba_init(t, e, b)
-        for i in range(m.nb - 1):
-            self._aba_inertia_body(e, m.nb - 1 - i)
-        self._aba_root_acc(e)
-        for b in range(1, m.nb):
-            self._aba_acc_body(e, b)
-        for k in range(m.nj):
-            self._integrate_dof(t, e, k)
-        self._integrate_root(t, e)
-        if ti.static(self.has_grid):
-            self.fluid.step_env(t, e, ti.static(m.params.dt))
+                    self._floor_contact_geom(e, g)
+            if ti.static(m.has_pairs):
+                for k in range(m.num_pairs):
+                    self._self_collision_pair(e, k)
+            if ti.static(self.has_fluid):
+                if t % self.refresh_every == 0:
+                    if ti.static(self.has_grid):
+                        self.fluid.clear_sources_env(t, e)
+                    for g in range(m.ng):
+                        self._fluid_geom(t, e, g)
 
     @ti.kernel
-    def _fast_steps(self, t0: ti.i32, steps: ti.i32):
+    def _fast_articulated_inertia(self, t: ti.i32):
+        m = self.model
         for e in range(self.N):
-            for s in range(steps):
-                self._step_env(t0 + s, e)
+            for b in range(m.nb):
+                self._fluid_commit(t, e, b)
+                self._aba_init(t, e, b)
+            for i in range(m.nb - 1):
+                self._aba_inertia_body(e, m.nb - 1 - i)
+
+    @ti.kernel
+    def _fast_accelerations_integrate(self, t: ti.i32):
+        m = self.model
+        for e in range(self.N):
+            self._aba_root_acc(e)
+            for b in range(1, m.nb):
+                self._aba_acc_body(e, b)
+            for k in range(m.nj):
+                self._integrate_dof(t, e, k)
+            self._integrate_root(t, e)
+            if ti.static(self.has_grid):
+                self.fluid.step_env(t, e, m.params.dt)
+
+    @ti.kernel
+    def _fast_kinematics(self, t: ti.i32):
+        for e in range(self.N):
+            self._kin_root(t, e)
+            for b in range(1, self.model.nb):
+                self._kin_body(t, e, b)
+
+    def kinematics(self, t: int) -> None:
+        """Body poses and velocities of slot t into ``pw``, ``Rw``, ``w``, ``v`` (one launch)."""
+        self._fast_kinematics(t)
+
+    def _fast_steps(self, t0: int, steps: int) -> None:
+        for t in range(t0, t0 + steps):
+            self._fast_kinematics_forces(t)
+            self._fast_articulated_inertia(t)
+            self._fast_accelerations_integrate(t)
 
     def steps(self, t0: int, count: int) -> None:
-        """Advance all envs ``count`` steps from slot t0 (fast path, one launch; not differentiable)."""
+        """Advance all envs ``count`` steps from slot t0 (fast path, 3 launches per step; not differentiable)."""
         if t0 < 0 or t0 + count >= self.T + (0 if count else 1):
             raise ValueError(f"steps {t0}..{t0 + count} exceed the {self.T} time slots")
         self._fast_steps(t0, count)

@@ -1,0 +1,423 @@
+"""Gymnasium environments of the box humanoid in the pool, batched natively on the Taichi simulator.
+
+``SwimVectorEnv`` steps all N environments with one call into the kernels; ``SwimEnv`` is a batch of one.
+Observations and rewards are computed in torch from the simulator's state so that the differentiable step
+(``SwimVectorEnv.diff_step``) reuses exactly the same task definition.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field, fields, replace
+
+import gymnasium as gym
+import numpy as np
+import torch
+from gymnasium.vector import AutoresetMode, VectorEnv
+
+from .. import runtime
+from ..kernels import pool
+from ..kernels.articulation import SimParams
+from ..kernels.water import WaterConfig
+from ..urdf import humanoid_spec
+
+REWARD_TERMS = ("head_above_water", "surface_distance", "upright", "forward_velocity", "joint_velocity",
+                "joint_limit", "torque", "alive")
+
+REWARD_PRESETS = {
+    "float": dict(head_above_water=1.0, surface_distance=1.0, upright=0.2, forward_velocity=0.0,
+                  joint_velocity=0.05, joint_limit=0.05, torque=0.05, alive=0.0),
+    "float_sparse": dict(head_above_water=1.0, surface_distance=0.0, upright=0.0, forward_velocity=0.0,
+                         joint_velocity=0.0, joint_limit=0.0, torque=0.0, alive=0.0),
+    "forward": dict(head_above_water=0.5, surface_distance=0.5, upright=0.1, forward_velocity=1.0,
+                    joint_velocity=0.05, joint_limit=0.05, torque=0.05, alive=0.0),
+}
+
+HEAD_OFFSET = (0.0, 0.0, 0.19)      # head centre in the torso frame (m)
+END_EFFECTORS = ("right_foot", "left_foot", "right_hand", "left_hand")
+
+
+@dataclass
+class SwimConfig:
+    """Task and simulation options of the swimming environments."""
+
+    task: str = "float"
+    """'float' (keep the head above water) or 'forward' (swim along +x with the head up)"""
+    control_mode: str = "position"
+    """'position': tar_q += action_scale·a, PD with max torques; 'torque': τ = clip(a, -1, 1)·max torque"""
+    action_scale: float = 0.03
+    """position mode: target change per control step per unit action [rad]"""
+    torque_speed_limit: float = 0.0
+    """torque mode: scale max torque by 1/(1+(q̇/limit)²) [rad/s]; 0 = off"""
+    control_skip: int = 10
+    """simulation steps per control step"""
+    fluid_refresh: int = 5
+    """fluid forces are recomputed every this many simulation steps (must divide control_skip)"""
+    episode_length: int = 240
+    """control steps per episode (then truncated)"""
+    water: str = "grid"
+    """'grid' (simulated free surface) or 'flat' (the assignment's plane)"""
+    grid_resolution: int = 32
+    """water cells per side in grid mode"""
+    water_damping: float = 0.2
+    """wave damping rate [1/s]"""
+    drag_coef: float = 300.0
+    """linear drag coefficient [N·s/m³]"""
+    mass_scale: float = 1.0
+    """body weight scale (1.05 = the assignment's +5 % task)"""
+    start_height: float | None = None
+    """torso start height [m]; default 1.3 (float) or 1.75 (forward)"""
+    reset_noise_q: float = 0.01
+    """uniform noise on joint angles at reset [rad]"""
+    reset_noise_qd: float = 0.1
+    """uniform noise on joint velocities at reset [rad/s]"""
+    reward_preset: str | None = None
+    """named reward weights (see REWARD_PRESETS); default by task"""
+    reward_weights: dict = field(default_factory=dict)
+    """overrides of individual reward weights"""
+    invalid_action: str = "raise"
+    """NaN/inf actions: 'raise' a ValueError or 'zero' them (and flag info['invalid_action'])"""
+    blowup_velocity: float = 100.0
+    """a state with any |q̇| above this [rad/s or m/s] (or non-finite) counts as blown up and is reset"""
+
+    def validate(self) -> None:
+        def need(ok, name, what):
+            if not ok:
+                raise ValueError(f"SwimConfig.{name} {what}, got {getattr(self, name)!r}")
+        need(self.task in ("float", "forward"), "task", "must be 'float' or 'forward'")
+        need(self.control_mode in ("position", "torque"), "control_mode", "must be 'position' or 'torque'")
+        need(self.water in ("grid", "flat"), "water", "must be 'grid' or 'flat'")
+        for name in ("control_skip", "fluid_refresh", "episode_length"):
+            need(isinstance(getattr(self, name), int) and getattr(self, name) >= 1, name, "must be a positive int")
+        need(self.control_skip % self.fluid_refresh == 0, "fluid_refresh", "must divide control_skip")
+        for name in ("action_scale", "mass_scale", "drag_coef", "blowup_velocity"):
+            need(math.isfinite(getattr(self, name)) and getattr(self, name) > 0, name, "must be finite and > 0")
+        for name in ("reset_noise_q", "reset_noise_qd", "water_damping", "torque_speed_limit"):
+            need(math.isfinite(getattr(self, name)) and getattr(self, name) >= 0, name, "must be finite and >= 0")
+        need(self.invalid_action in ("raise", "zero"), "invalid_action", "must be 'raise' or 'zero'")
+        need(self.reward_preset is None or self.reward_preset in REWARD_PRESETS, "reward_preset",
+             f"must be one of {sorted(REWARD_PRESETS)}")
+        unknown = set(self.reward_weights) - set(REWARD_TERMS)
+        need(not unknown, "reward_weights", f"has unknown terms {sorted(unknown)}; known: {REWARD_TERMS}")
+
+    @property
+    def weights(self) -> dict:
+        preset = self.reward_preset or ("float" if self.task == "float" else "forward")
+        w = dict(REWARD_PRESETS[preset])
+        w.update(self.reward_weights)
+        return w
+
+    @property
+    def torso_start(self) -> float:
+        if self.start_height is not None:
+            return self.start_height
+        return 1.3 if self.task == "float" else 1.75
+
+
+class SwimVectorEnv(VectorEnv):
+    """N swimming humanoids stepped together by the Taichi kernels.
+
+    Action (23,), in [-1, 1]: position mode changes the PD targets by ``action_scale``·a per control step;
+    torque mode applies a·max torque. Out-of-range actions are clipped; NaN/inf follow ``invalid_action``.
+
+    Observation (float32), every entry of order one:
+      joint angles q [rad] (23) · joint velocities q̇/10 [rad/s] (23) · torso height − surface z [m] (1) ·
+      torso x and z axes in world (6) · torso velocity /2 [m/s] (3, world) · torso angular velocity /5 [rad/s]
+      (3, torso frame) · head height above the local water surface ×2 [m] (1) · feet and hands positions
+      relative to the torso in the torso frame [m] (12) · PD targets [rad] (23, position mode only) ·
+      submerged fraction of every box (16).
+
+    Reward: the weighted sum of named terms, each bounded in [-1, 1] (``info["reward_<term>"]`` holds the
+    weighted terms, which add up exactly to the reward): head_above_water (smooth indicator of the head
+    centre above the local surface), surface_distance (−depth of the head below the surface, clipped to 1 m),
+    upright (torso z axis · world z), forward_velocity (torso x velocity, clipped to ±1 m/s), joint_velocity
+    (−mean (q̇/10)², clipped), joint_limit (−share of joints in the outer 5 % of their range), torque
+    (−mean (τ/τ_max)²), alive (1 per step).
+
+    Episodes end by time-out only (``truncated``) unless the simulation blows up: that env is reset and
+    flagged (``info["blown_up"]``, ``terminated``). Autoreset is same-step: the returned observation of a
+    finished env is its new episode's first; ``info["final_obs"]`` holds the last one.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "autoreset_mode": AutoresetMode.SAME_STEP, "render_fps": 48}
+
+    def __init__(self, num_envs: int = 1, config: SwimConfig | None = None, render_mode: str | None = None,
+                 precision: str | None = None, **overrides):
+        config = replace(config or SwimConfig(), **overrides)
+        config.validate()
+        if precision is not None:
+            runtime.init(precision=precision)
+        runtime.ensure_init()
+        if not (isinstance(num_envs, (int, np.integer)) and num_envs >= 1):
+            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.config, self.num_envs, self.render_mode = config, int(num_envs), render_mode
+        spec = humanoid_spec(mass_scale=config.mass_scale)
+        self.spec = spec
+        params = SimParams(position_control=config.control_mode == "position",
+                           torque_speed_limit=config.torque_speed_limit)
+        water = WaterConfig(mode=config.water, resolution=config.grid_resolution, damping=config.water_damping,
+                            drag_coef=config.drag_coef, dt=params.dt, refresh_every=config.fluid_refresh)
+        self.sim = pool.acquire(spec, params, self.num_envs, config.control_skip + 1, water, owner=self)
+        self.model, self.water = self.sim.model, self.sim.fluid
+        self.nj = spec.num_dofs
+        self.max_torque = spec.joint_max_torque[1:].astype(np.float64)
+        self.lower, self.upper = spec.joint_lower[1:].astype(np.float64), spec.joint_upper[1:].astype(np.float64)
+        self.effector_bodies = [spec.body_names.index(n) for n in END_EFFECTORS]
+        self.obs_dim = 23 + 23 + 1 + 6 + 3 + 3 + 1 + 12 + (23 if self.position_mode else 0) + self.model.ng
+        self.single_observation_space = gym.spaces.Box(-np.inf, np.inf, (self.obs_dim,), np.float32)
+        self.single_action_space = gym.spaces.Box(-1.0, 1.0, (self.nj,), np.float32)
+        self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = gym.vector.utils.batch_space(self.single_action_space, self.num_envs)
+        self.weights = config.weights
+        self.targets = np.zeros((self.num_envs, self.nj))
+        self.elapsed = np.zeros(self.num_envs, dtype=np.int64)
+        self.episode_return = np.zeros(self.num_envs)
+        self._rng = np.random.default_rng()
+        self._renderer = None
+        self._last_obs = None
+
+    @property
+    def position_mode(self) -> bool:
+        return self.config.control_mode == "position"
+
+    # ------------------------------------------------------------------ reset / step
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+            self.action_space.seed(seed)
+            self.observation_space.seed(seed)
+        self._reset_envs(np.arange(self.num_envs))
+        obs, _ = self._observe()
+        self._last_obs = obs
+        return obs.astype(np.float32), {}
+
+    def _reset_envs(self, envs: np.ndarray) -> None:
+        """Put the listed envs at the start pose with reset noise, still water, zero targets."""
+        n = len(envs)
+        if n == 0:
+            return
+        c = self.config
+        q = np.tile(self.sim.default_q(), (n, 1))
+        q[:, :3] = (0.0, 0.0, c.torso_start)
+        q[:, 3:7] = (1.0, 0.0, 0.0, 0.0)
+        q[:, 7:] = self._rng.uniform(-c.reset_noise_q, c.reset_noise_q, (n, self.nj))
+        qd = np.zeros((n, self.model.nv))
+        qd[:, 6:] = self._rng.uniform(-c.reset_noise_qd, c.reset_noise_qd, (n, self.nj))
+        self.sim.set_state(0, q, qd, envs)
+        mask = np.zeros(self.num_envs, dtype=bool)
+        mask[envs] = True
+        self.water.reset(mask)
+        self.targets[envs] = 0.0
+        self.elapsed[envs] = 0
+        self.episode_return[envs] = 0.0
+
+    def _check_actions(self, actions) -> tuple[np.ndarray, np.ndarray]:
+        a = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, self.nj)
+        bad = ~np.all(np.isfinite(a), axis=1)
+        if bad.any():
+            if self.config.invalid_action == "raise":
+                raise ValueError(f"actions of envs {np.nonzero(bad)[0].tolist()} contain NaN or inf")
+            a = np.where(np.isfinite(a), a, 0.0)
+        return np.clip(a, -1.0, 1.0), bad
+
+    def step(self, actions):
+        a, invalid = self._check_actions(actions)
+        if self.position_mode:
+            self.targets = np.clip(self.targets + self.config.action_scale * a, self.lower, self.upper)
+            self.sim.set_control(target=self.targets)
+        else:
+            self.sim.set_control(tau=a * self.max_torque)
+        k = self.config.control_skip
+        self.sim.steps(0, k)
+        self.sim.copy_slot(k, 0)
+        self.water.copy_last_to_first()
+        blown = self.sim.blown_up(0, self.config.blowup_velocity)
+        obs, parts = self._observe()
+        reward, terms = self._reward(parts, a)
+        self.elapsed += 1
+        truncated = self.elapsed >= self.config.episode_length
+        terminated = blown.copy()
+        reward = np.where(blown, 0.0, reward)
+        self.episode_return += reward
+        info = {f"reward_{name}": np.where(blown, 0.0, value) for name, value in terms.items()}
+        info["head_above_water"] = parts["head_rel"] > 0
+        info["forward_velocity"] = parts["vel"][:, 0]
+        info["blown_up"] = blown
+        info["invalid_action"] = invalid
+        done = terminated | truncated
+        if done.any():
+            info["final_obs"] = obs.astype(np.float32).copy()
+            info["_final_obs"] = done.copy()
+            info["episode"] = {"r": self.episode_return.copy(), "l": self.elapsed.copy(), "_r": done.copy()}
+            self._reset_envs(np.nonzero(done)[0])
+            fresh, _ = self._observe()
+            obs = np.where(done[:, None], fresh, obs)
+        self._last_obs = obs
+        return obs.astype(np.float32), reward, terminated, truncated, info
+
+    # ------------------------------------------------------------------ observation and reward
+    def _observe(self):
+        """Observation (N, obs_dim) float64 and the named quantities the reward uses."""
+        self.sim.kinematics(0)
+        q, qd = self.sim.get_q(0), self.sim.get_qd(0)
+        pw, Rw = self.sim.body_poses()
+        surface = self.water_surface_at(pw[:, :, 0], pw[:, :, 1])
+        geom_frac = self._submerged_fractions(pw, Rw)
+        parts = task_quantities(torch.from_numpy(q), torch.from_numpy(qd), torch.from_numpy(pw),
+                                torch.from_numpy(Rw), torch.from_numpy(surface), self.effector_bodies)
+        pieces = [parts["q"], parts["qd"] / 10.0, parts["torso_rel"][:, None], parts["axes"],
+                  parts["vel"] / 2.0, parts["omega"] / 5.0, 2.0 * parts["head_rel"][:, None],
+                  parts["effectors"]]
+        if self.position_mode:
+            pieces.append(torch.from_numpy(self.targets))
+        pieces.append(torch.from_numpy(geom_frac))
+        obs = torch.cat(pieces, dim=1).numpy()
+        return obs, {k: v.numpy() for k, v in parts.items()}
+
+    def _reward(self, parts, actions):
+        if self.position_mode:
+            predicted = parts["q"] + self.model.params.dt * parts["qd"]
+            kp = self.model.params.kp_per_max_torque * self.max_torque
+            raw = kp * (self.targets - predicted) - self.model.params.kd_per_kp * kp * parts["qd"]
+            torque_ratio = np.tanh(raw / self.max_torque)
+        else:
+            torque_ratio = actions
+        terms_raw = reward_terms(parts, torque_ratio, self.lower, self.upper)
+        terms = {name: self.weights[name] * terms_raw[name] for name in REWARD_TERMS}
+        reward = np.zeros(self.num_envs)
+        for name in REWARD_TERMS:
+            reward = reward + terms[name]
+        return reward, terms
+
+    def water_surface_at(self, x, y):
+        """Local surface height z [m] at world points x, y of shape (N, k) (bilinear on the grid)."""
+        depth = self.water.config.depth
+        if not self.water.has_grid:
+            return np.full_like(x, depth)
+        eta = self.water.eta_numpy(0)
+        return depth + bilinear(eta, x, y, self.water.config.extent)
+
+    def _submerged_fractions(self, pw, Rw):
+        """(N, ng) submerged fraction of each box, between its lowest and highest corner (assignment rule)."""
+        m = self.model.spec
+        centres = pw[:, m.geom_body] + np.einsum("nbij,bj->nbi", Rw[:, m.geom_body], m.geom_pos)
+        rot = np.einsum("nbij,bjk->nbik", Rw[:, m.geom_body], m.geom_rot)
+        reach = np.einsum("nbij,bj->nbi", np.abs(rot), m.geom_half)[..., 2]
+        surface = self.water_surface_at(centres[..., 0], centres[..., 1])
+        low, high = centres[..., 2] - reach, centres[..., 2] + reach
+        return np.clip((surface - low) / (high - low), 0.0, 1.0)
+
+    # ------------------------------------------------------------------ rendering
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        return self.render_frame(0)
+
+    def scene(self, env: int = 0):
+        """The renderer's Scene of env ``env`` at the current state."""
+        from ..render.renderer import Scene
+        self.sim.kinematics(0)
+        pw, Rw = self.sim.body_poses()
+        m = self.model.spec
+        centres = pw[env, m.geom_body] + np.einsum("bij,bj->bi", Rw[env, m.geom_body], m.geom_pos)
+        rot = np.einsum("bij,bjk->bik", Rw[env, m.geom_body], m.geom_rot)
+        eta = self.water.eta_numpy(0)[env] if self.water.has_grid else None
+        return Scene(centers=centres, rotations=rot, half_extents=m.geom_half.copy(), eta=eta,
+                     water_level=self.water.config.depth)
+
+    def render_frame(self, env: int = 0, width: int = 320, height: int = 240, camera_mode: str = "side"):
+        """(H, W, 3) uint8 frame of env ``env`` with a camera following the torso."""
+        from ..render.renderer import Camera, Renderer
+        if self._renderer is None or (self._renderer.width, self._renderer.height) != (width, height):
+            self._renderer = Renderer(width, height)
+        scene = self.scene(env)
+        torso = self.sim.get_q(0)[env, :3]
+        return self._renderer.render(scene, Camera.follow(torso, mode=camera_mode))
+
+    def close(self, **kwargs):
+        self._renderer = None
+        pool.release(self.sim)
+
+
+def bilinear(grid: np.ndarray, x: np.ndarray, y: np.ndarray, extent: float) -> np.ndarray:
+    """Sample per-env cell-centred grids (N, R, R) at points x, y (N, k) [m]; clamped at the walls."""
+    n, res = grid.shape[0], grid.shape[1]
+    dx = extent / res
+    fx = np.clip((x + extent / 2) / dx - 0.5, 0, res - 1 - 1e-9)
+    fy = np.clip((y + extent / 2) / dx - 0.5, 0, res - 1 - 1e-9)
+    i, j = np.floor(fx).astype(int), np.floor(fy).astype(int)
+    i1, j1 = np.minimum(i + 1, res - 1), np.minimum(j + 1, res - 1)
+    ax, ay = fx - i, fy - j
+    e = np.arange(n)[:, None]
+    return ((1 - ax) * (1 - ay) * grid[e, i, j] + ax * (1 - ay) * grid[e, i1, j] + (1 - ax) * ay * grid[e, i, j1]
+            + ax * ay * grid[e, i1, j1])
+
+
+def task_quantities(q, qd, pw, Rw, surface, effector_bodies):
+    """Named task quantities (torch, differentiable) from q (N, nq), qd (N, nv), body poses (N, nb, 3/3x3)
+    and the surface height under each body origin (N, nb)."""
+    R0 = Rw[:, 0]
+    head = pw[:, 0] + R0 @ torch.tensor(HEAD_OFFSET, dtype=q.dtype)
+    head_surface = surface[:, 0]        # sampled under the torso origin: the head is right above it
+    rel = torch.einsum("nji,nkj->nki", R0, pw[:, effector_bodies] - pw[:, :1])
+    return {
+        "q": q[:, 7:], "qd": qd[:, 6:], "vel": qd[:, 0:3], "omega": qd[:, 3:6],
+        "torso_rel": pw[:, 0, 2] - surface[:, 0],
+        "axes": torch.cat([R0[:, :, 0], R0[:, :, 2]], dim=1),
+        "head_rel": head[:, 2] - head_surface,
+        "effectors": rel.reshape(rel.shape[0], -1),
+        "up": R0[:, 2, 2],
+    }
+
+
+def reward_terms(parts, torque_ratio, lower, upper):
+    """Unweighted reward terms, each in [-1, 1] (numpy arrays (N,))."""
+    head_rel = parts["head_rel"]
+    q = parts["q"]
+    span = upper - lower
+    near_limit = ((q - lower) < 0.05 * span) | ((upper - q) < 0.05 * span)
+    return {
+        "head_above_water": 1.0 / (1.0 + np.exp(-np.clip(head_rel / 0.02, -50, 50))),
+        "surface_distance": -np.clip(-head_rel, 0.0, 1.0),
+        "upright": parts["up"],
+        "forward_velocity": np.clip(parts["vel"][:, 0], -1.0, 1.0),
+        "joint_velocity": -np.clip(np.mean((parts["qd"] / 10.0) ** 2, axis=1), 0.0, 1.0),
+        "joint_limit": -np.mean(near_limit, axis=1),
+        "torque": -np.mean(np.asarray(torque_ratio) ** 2, axis=1),
+        "alive": np.ones_like(head_rel),
+    }
+
+
+class SwimEnv(gym.Env):
+    """A single swimming humanoid: the vector env with one environment (see ``SwimVectorEnv``)."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 48}
+
+    def __init__(self, render_mode: str | None = None, **kwargs):
+        self.vec = SwimVectorEnv(1, render_mode=render_mode, **kwargs)
+        self.render_mode = render_mode
+        self.observation_space = self.vec.single_observation_space
+        self.action_space = self.vec.single_action_space
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        obs, _ = self.vec.reset(seed=seed)
+        return obs[0], {}
+
+    def step(self, action):
+        if self.vec.elapsed[0] >= self.vec.config.episode_length:
+            raise RuntimeError("episode is over: call reset()")
+        obs, reward, terminated, truncated, info = self.vec.step(np.asarray(action)[None])
+        single = {k: (v[0] if isinstance(v, np.ndarray) and v.shape[:1] == (1,) else v) for k, v in info.items()
+                  if k not in ("final_obs", "_final_obs", "episode")}
+        if terminated[0] or truncated[0]:
+            obs = info["final_obs"]
+            self.vec.elapsed[0] = self.vec.config.episode_length     # stay finished until reset()
+        return obs[0], float(reward[0]), bool(terminated[0]), bool(truncated[0]), single
+
+    def render(self):
+        return self.vec.render()
+
+    def close(self):
+        self.vec.close()

@@ -1,0 +1,133 @@
+"""Gymnasium environments: API conformance, determinism, reward identity, truncation, buoyancy tasks."""
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import taichi_swim
+import taichi_swim.envs  # noqa: F401  (registers the ids)
+from taichi_swim.envs import TASKS, SwimVectorEnv
+from taichi_swim.envs.swim import REWARD_TERMS
+
+N = 4
+
+
+@pytest.fixture(scope="module", autouse=True)
+def f64():
+    taichi_swim.init(precision="float64")
+
+
+def make_vec(**kw):
+    kw.setdefault("water", "flat")
+    return gym.make_vec("taichi_swim/HumanoidFloat-v0", num_envs=N, vectorization_mode="vector_entry_point", **kw)
+
+
+@pytest.mark.parametrize("env_id", list(TASKS))
+def test_check_env_passes(env_id):
+    from gymnasium.utils.env_checker import check_env
+    env = gym.make(env_id, water="flat", episode_length=20)
+    check_env(env.unwrapped, skip_render_check=True)
+    env.close()
+
+
+def test_make_vec_returns_native_vector_env():
+    env = make_vec()
+    assert isinstance(env.unwrapped if hasattr(env, "unwrapped") else env, SwimVectorEnv)
+    obs, info = env.reset(seed=0)
+    assert obs.shape == (N, env.single_observation_space.shape[0])
+    assert obs.dtype == np.float32
+    assert np.abs(obs).max() < 5.0, "observation entries should be of order one"
+    env.close()
+
+
+def test_seeded_rollouts_are_bit_identical_and_reward_terms_sum_exactly():
+    rollouts = []
+    for _ in range(2):
+        env = make_vec()
+        obs, _ = env.reset(seed=123)
+        rng = np.random.default_rng(0)
+        trace = [obs]
+        for _ in range(20):
+            obs, reward, term, trunc, info = env.step(rng.uniform(-1, 1, (N, 23)))
+            total = np.zeros(N)
+            for name in REWARD_TERMS:
+                total = total + info[f"reward_{name}"]
+            assert np.array_equal(total, reward)
+            trace += [obs, reward]
+        rollouts.append(trace)
+        env.close()
+    for a, b in zip(*rollouts):
+        assert np.array_equal(a, b)
+
+
+def test_zero_noise_reset_is_exactly_the_start_state():
+    env = SwimVectorEnv(N, water="flat", reset_noise_q=0.0, reset_noise_qd=0.0)
+    env.reset(seed=5)
+    q, qd = env.sim.get_q(0), env.sim.get_qd(0)
+    expected = np.zeros_like(q)
+    expected[:, 2], expected[:, 3] = 1.3, 1.0
+    assert np.array_equal(q, expected)
+    assert np.array_equal(qd, np.zeros_like(qd))
+    env.close()
+
+
+def test_time_outs_are_truncations_with_final_observation():
+    env = SwimVectorEnv(N, water="flat", episode_length=5)
+    env.reset(seed=0)
+    for step in range(5):
+        obs, reward, term, trunc, info = env.step(np.zeros((N, 23)))
+    assert trunc.all() and not term.any()
+    assert info["_final_obs"].all()
+    assert not np.array_equal(info["final_obs"], obs)       # obs is already the next episode's first
+    assert np.all(env.elapsed == 0)
+    env.close()
+
+
+def test_invalid_actions_raise_or_are_zeroed_without_poisoning_state():
+    env = SwimVectorEnv(N, water="flat")
+    env.reset(seed=0)
+    bad = np.zeros((N, 23))
+    bad[1, 3] = np.nan
+    with pytest.raises(ValueError, match="NaN or inf"):
+        env.step(bad)
+    env.close()
+    env = SwimVectorEnv(N, water="flat", invalid_action="zero")
+    env.reset(seed=0)
+    obs, _, _, _, info = env.step(bad)
+    assert info["invalid_action"][1] and not info["invalid_action"][0]
+    assert np.all(np.isfinite(obs))
+    env.close()
+
+
+def test_blown_up_env_is_reset_and_flagged():
+    env = SwimVectorEnv(N, water="flat")
+    env.reset(seed=0)
+    q, qd = env.sim.get_q(0), env.sim.get_qd(0)
+    qd[2, 10] = 1e6
+    env.sim.set_state(0, q, qd)
+    obs, reward, term, trunc, info = env.step(np.zeros((N, 23)))
+    assert info["blown_up"][2] and term[2] and not info["blown_up"][0]
+    assert np.all(np.isfinite(obs)) and env.elapsed[2] == 0
+    env.close()
+
+
+def test_default_body_floats_and_five_percent_heavier_sinks_without_control():
+    heights = {}
+    for scale in (1.0, 1.05):
+        env = SwimVectorEnv(N, water="flat", mass_scale=scale, episode_length=1000)
+        env.reset(seed=0)
+        for _ in range(4 * 48):
+            env.step(np.zeros((N, 23)))
+        heights[scale] = env.sim.get_q(0)[:, 2].mean()
+        env.close()
+    print("torso height after 4 s (start 1.3 m):", heights)
+    assert heights[1.0] > 1.35          # rises from 1.3 m
+    assert heights[1.05] < 1.25         # sinks (slowly: drag 300 N·s/m³ caps the speed)
+
+
+def test_render_returns_frames_for_every_task():
+    for env_id in TASKS:
+        env = gym.make(env_id, water="flat", render_mode="rgb_array")
+        env.reset(seed=0)
+        frame = env.render()
+        assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3
+        env.close()
