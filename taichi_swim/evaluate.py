@@ -1,0 +1,122 @@
+"""``python -m taichi_swim.evaluate``: run a trained policy (the course assignment's ``test_policy``).
+
+Loads ``final.pt`` (or ``ckpt_{N:06d}.pt`` with ``--iter N``) from ``--load-dir`` and prints the mean/std episode
+return plus task metrics when the env reports them per step: ``info["head_above_water"]`` (mean = fraction of
+steps) and ``info["forward_velocity"]`` (m/s).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+
+import numpy as np
+import torch
+from gymnasium.vector import AutoresetMode
+
+from taichi_swim.train.checkpoint import CheckpointError, CheckpointManager, load_checkpoint
+from taichi_swim.train.config import ConfigError, env_kwargs, make_env
+from taichi_swim.train.networks import GaussianActor
+from taichi_swim.train.normalization import ObsNormalizer
+from taichi_swim.train.ppo import add_sums, get_autoreset_mode, info_sums, to_numpy
+
+METRICS = ("head_above_water", "forward_velocity")
+
+
+@torch.no_grad()
+def evaluate_policy(env, actor: GaussianActor, normalizer: ObsNormalizer, num_trajs: int, deterministic: bool = True,
+                    seed: int | None = None, max_steps: int = 1_000_000) -> dict:
+    """Run ``num_trajs`` complete episodes in the vector ``env`` (spread evenly over its envs).
+
+    Returns ``return_mean``, ``return_std``, ``length_mean``, ``returns`` (list) and, when the env's info has them,
+    the per-step means of ``METRICS``. The normaliser is not updated. ``max_steps`` (vector steps) guards against
+    envs that never end an episode.
+    """
+    n = env.num_envs
+    mode = get_autoreset_mode(env)
+    quota = np.array([num_trajs // n + (i < num_trajs % n) for i in range(n)])
+    finished = np.zeros(n, dtype=np.int64)
+    pending = np.zeros(n, dtype=bool)
+    ep_return, ep_length = np.zeros(n), np.zeros(n, dtype=np.int64)
+    returns, lengths, sums = [], [], {}
+    low = torch.as_tensor(env.single_action_space.low, dtype=torch.float32)
+    high = torch.as_tensor(env.single_action_space.high, dtype=torch.float32)
+    obs, _ = env.reset(seed=seed)
+    for _ in range(max_steps):
+        if len(returns) >= num_trajs:
+            break
+        obs_t = torch.as_tensor(to_numpy(obs), dtype=torch.float32).reshape(n, -1)
+        action = torch.clamp(actor.act(normalizer(obs_t), deterministic), low, high)
+        obs, reward, term, trunc, info = env.step(action.numpy())
+        reward = to_numpy(reward).astype(np.float64).reshape(n)
+        valid = ~pending & (finished < quota)
+        done = (to_numpy(term).astype(bool) | to_numpy(trunc).astype(bool)).reshape(n) & valid
+        ep_return[valid] += reward[valid]
+        ep_length[valid] += 1
+        add_sums(sums, info_sums(info, valid, keys=METRICS))
+        for i in np.flatnonzero(done):
+            returns.append(float(ep_return[i]))
+            lengths.append(int(ep_length[i]))
+            finished[i] += 1
+            ep_return[i], ep_length[i] = 0.0, 0
+        pending = done if mode == AutoresetMode.NEXT_STEP else np.zeros(n, dtype=bool)
+    else:
+        raise RuntimeError(f"evaluation did not finish {num_trajs} episodes within {max_steps} steps")
+    result = dict(num_trajs=len(returns), return_mean=float(np.mean(returns)), return_std=float(np.std(returns)),
+                  length_mean=float(np.mean(lengths)), returns=returns)
+    result.update({k: s / c for k, (s, c) in sums.items() if c > 0})
+    return result
+
+
+def format_evaluation(result: dict) -> str:
+    """One line: return mean ± std over the episodes, mean length and task metrics."""
+    text = (f"return {result['return_mean']:.3f} ± {result['return_std']:.3f} over {result['num_trajs']} episodes, "
+            f"length {result['length_mean']:.1f}")
+    if "head_above_water" in result:
+        text += f", head above water {100 * result['head_above_water']:.1f}% of steps"
+    if "forward_velocity" in result:
+        text += f", forward velocity {result['forward_velocity']:.3f} m/s"
+    return text
+
+
+def load_policy(path) -> tuple[GaussianActor, ObsNormalizer, dict]:
+    """Actor, observation normaliser and the run's config from a checkpoint file."""
+    payload = load_checkpoint(path)
+    actor = GaussianActor(**payload["actor_kwargs"])
+    actor.load_state_dict(payload["actor"])
+    normalizer = ObsNormalizer(payload["actor_kwargs"]["obs_dim"])
+    normalizer.load_state_dict(payload["obs_normalizer"])
+    return actor, normalizer, payload["config"]
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m taichi_swim.evaluate", description=__doc__.splitlines()[0])
+    parser.add_argument("--load-dir", default="trained-models", help="directory with the run's checkpoints")
+    parser.add_argument("--iter", type=int, default=None, help="evaluate ckpt_{N:06d}.pt instead of final.pt")
+    parser.add_argument("--non-det", action="store_true", help="sample actions instead of using the mean")
+    parser.add_argument("--num-trajs", type=int, default=10, help="episodes to run")
+    parser.add_argument("--num-envs", type=int, default=None, help="parallel envs (default: min(num-trajs, 16))")
+    parser.add_argument("--env-name", default=None, help="gymnasium id (default: the one the policy was trained on)")
+    parser.add_argument("--using-torque-ctrl", type=int, choices=(0, 1), default=None,
+                        help="1: control_mode='torque', 0: 'position' (default: as in training)")
+    parser.add_argument("--seed", type=int, default=None, help="seed of the env resets")
+    args = parser.parse_args(argv)
+    if args.num_trajs < 1:
+        parser.error(f"--num-trajs must be >= 1, got {args.num_trajs}")
+    ckpts = CheckpointManager(args.load_dir)
+    path = ckpts.final if args.iter is None else ckpts.path(args.iter)
+    try:
+        actor, normalizer, config = load_policy(path)
+        env_name = args.env_name or config.get("env_name")
+        torque = args.using_torque_ctrl if args.using_torque_ctrl is not None else config.get("using_torque_ctrl")
+        env = make_env(env_name, args.num_envs or min(args.num_trajs, 16), env_kwargs(torque))
+    except (CheckpointError, ConfigError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    result = evaluate_policy(env, actor, normalizer, args.num_trajs, deterministic=not args.non_det, seed=args.seed)
+    env.close()
+    print(f"{path} ({'stochastic' if args.non_det else 'deterministic'}) on {env_name}: {format_evaluation(result)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,152 @@
+"""Training checkpoints: atomic ``.pt`` files that load with ``torch.load(..., weights_only=True)``.
+
+A checkpoint is a dict of tensors, dicts, lists, numbers and strings::
+
+    format, version, algo, global_step, iteration,
+    actor, actor_kwargs, critic, critic_kwargs, obs_normalizer   # what evaluation needs
+    trainer                                                      # trainer.state_dict(): optimisers, normalisers ...
+    config                                                       # flat dict of the run's settings
+    rng                                                          # torch, numpy and python RNG states
+
+Files are written to a temporary file in the same directory and moved into place with ``os.replace``, so an
+interrupted save never leaves a partial file under a checkpoint name. ``CheckpointManager`` writes periodic
+``ckpt_{iteration:06d}.pt`` plus ``latest.pt``, and ``final.pt`` at the end.
+"""
+from __future__ import annotations
+
+import io
+import os
+import random
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import torch
+
+FORMAT = "taichi_swim.train.checkpoint"
+VERSION = 1
+REQUIRED_KEYS = ("format", "version", "algo", "global_step", "iteration", "actor", "actor_kwargs", "critic",
+                 "critic_kwargs", "obs_normalizer", "trainer", "config", "rng")
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint file is missing, unreadable (truncated/corrupt) or not in this module's format."""
+
+
+def rng_state() -> dict:
+    """torch, numpy and python global RNG states as tensors, numbers and lists."""
+    np_state = np.random.get_state()
+    py_version, py_internal, py_gauss = random.getstate()
+    return dict(torch=torch.get_rng_state(),
+                numpy=dict(name=np_state[0], keys=torch.from_numpy(np_state[1].astype(np.int64)), pos=int(np_state[2]),
+                           has_gauss=int(np_state[3]), cached_gaussian=float(np_state[4])),
+                python=dict(version=py_version, internal=list(py_internal), gauss=py_gauss))
+
+
+def set_rng_state(state: dict) -> None:
+    """Restore the states saved by ``rng_state``."""
+    torch.set_rng_state(state["torch"])
+    n = state["numpy"]
+    np.random.set_state((n["name"], n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"],
+                         n["cached_gaussian"]))
+    p = state["python"]
+    random.setstate((p["version"], tuple(p["internal"]), p["gauss"]))
+
+
+def make_payload(trainer, config: dict) -> dict:
+    """Checkpoint dict of a trainer (``PPO``, ``SHAC`` or ``Hybrid``) and the run's flat ``config``."""
+    return dict(format=FORMAT, version=VERSION, algo=trainer.algo, global_step=int(trainer.global_step),
+                iteration=int(trainer.iteration), actor=trainer.actor.state_dict(),
+                actor_kwargs=dict(trainer.actor.init_kwargs), critic=trainer.critic.state_dict(),
+                critic_kwargs=dict(trainer.critic.init_kwargs), obs_normalizer=trainer.obs_normalizer.state_dict(),
+                trainer=trainer.state_dict(), config=_plain(config), rng=rng_state())
+
+
+def _plain(value):
+    """Tuples to lists, recursively, so the config reads back as JSON-like data."""
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    return value
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def save_checkpoint(path, payload: dict) -> Path:
+    """Write ``payload`` (see ``make_payload``) atomically to ``path``; returns the path."""
+    path = Path(path)
+    buffer = io.BytesIO()
+    torch.save(payload, buffer)
+    _atomic_write(path, buffer.getvalue())
+    return path
+
+
+def load_checkpoint(path) -> dict:
+    """Load and validate a checkpoint; raises ``CheckpointError`` naming the file and the problem."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {path}: no such file")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises RuntimeError, UnpicklingError, EOFError, ... for damaged files
+        raise CheckpointError(f"checkpoint {path}: unreadable (truncated or corrupt file?): "
+                              f"{type(exc).__name__}: {exc}") from exc
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
+        raise CheckpointError(f"checkpoint {path}: wrong format (found {found!r}, expected {FORMAT!r})")
+    if payload.get("version") != VERSION:
+        raise CheckpointError(f"checkpoint {path}: unsupported version {payload.get('version')!r} "
+                              f"(this code reads version {VERSION})")
+    missing = [k for k in REQUIRED_KEYS if k not in payload]
+    if missing:
+        raise CheckpointError(f"checkpoint {path}: missing entries {missing}")
+    return payload
+
+
+class CheckpointManager:
+    """Periodic ``ckpt_{iteration:06d}.pt``, ``latest.pt`` and ``final.pt`` in ``save_dir``."""
+
+    def __init__(self, save_dir):
+        self.save_dir = Path(save_dir)
+
+    @property
+    def latest(self) -> Path:
+        return self.save_dir / "latest.pt"
+
+    @property
+    def final(self) -> Path:
+        return self.save_dir / "final.pt"
+
+    def path(self, iteration: int) -> Path:
+        return self.save_dir / f"ckpt_{iteration:06d}.pt"
+
+    def _write(self, trainer, config: dict, *names: Path) -> None:
+        buffer = io.BytesIO()
+        torch.save(make_payload(trainer, config), buffer)
+        for name in names:
+            _atomic_write(name, buffer.getvalue())
+
+    def save(self, trainer, config: dict) -> Path:
+        """Periodic checkpoint of the trainer's current iteration, also written as ``latest.pt``."""
+        path = self.path(trainer.iteration)
+        self._write(trainer, config, path, self.latest)
+        return path
+
+    def save_final(self, trainer, config: dict) -> Path:
+        """``final.pt`` (and ``latest.pt``) at the end of training."""
+        self._write(trainer, config, self.final, self.latest)
+        return self.final

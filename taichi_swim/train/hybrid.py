@@ -1,0 +1,109 @@
+"""Hybrid training: SHAC pretraining through the differentiable env, then PPO fine-tuning.
+
+SHAC runs for ``pretrain_steps`` env steps (rounded up to whole windows); PPO then trains for the rest of
+``ppo_cfg.num_env_steps`` (the total budget) starting from SHAC's actor (its mean network; the log-std is set to
+``handover_log_std``), its critic and its observation normaliser. Steps and iterations count on across the phases.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import torch
+
+from .ppo import PPO, PPOConfig, require
+from .shac import SHAC, SHACConfig
+
+
+@dataclass
+class HybridConfig:
+    """Hand-over settings of hybrid SHAC -> PPO training."""
+
+    pretrain_steps: int = 200_000
+    """env steps of SHAC pretraining before PPO takes over (part of num_env_steps)"""
+    handover_log_std: float = -1.0
+    """log-std of PPO's Gaussian policy at hand-over (the SHAC actor's mean is kept as is)"""
+    handover_critic: bool = True
+    """start PPO from SHAC's critic; PPO's reward normalisation is then off so the critic's scale stays valid"""
+
+    def __post_init__(self):
+        require("pretrain_steps", self.pretrain_steps, self.pretrain_steps >= 0, "must be >= 0")
+
+
+class Hybrid:
+    """Two-phase trainer with the same interface as ``PPO``/``SHAC`` (``learn``, ``state_dict``, ``actor`` ...)."""
+
+    algo = "hybrid"
+
+    def __init__(self, env, shac_cfg: SHACConfig, ppo_cfg: PPOConfig, cfg: HybridConfig):
+        self.env, self.ppo_cfg, self.cfg = env, ppo_cfg, cfg
+        self.total_steps = ppo_cfg.num_env_steps
+        self.shac = SHAC(env, dataclasses.replace(shac_cfg, num_env_steps=max(cfg.pretrain_steps, 1)))
+        self.ppo: PPO | None = None
+        self.phase = "shac" if cfg.pretrain_steps > 0 else "ppo"
+        if self.phase == "ppo":
+            self.handover()
+
+    @property
+    def current(self):
+        return self.ppo if self.phase == "ppo" else self.shac
+
+    @property
+    def actor(self):
+        return self.current.actor
+
+    @property
+    def critic(self):
+        return self.current.critic
+
+    @property
+    def obs_normalizer(self):
+        return self.current.obs_normalizer
+
+    @property
+    def global_step(self) -> int:
+        return self.current.global_step
+
+    @property
+    def iteration(self) -> int:
+        return self.current.iteration
+
+    def _ppo_config(self, start_step: int) -> PPOConfig:
+        return dataclasses.replace(self.ppo_cfg, num_env_steps=max(self.total_steps - start_step, 1),
+                                   norm_reward=self.ppo_cfg.norm_reward and not self.cfg.handover_critic)
+
+    def handover(self) -> None:
+        """Start the PPO phase from SHAC's actor (log-std reset), critic and normaliser."""
+        shac = self.shac
+        with torch.no_grad():
+            shac.actor.log_std.fill_(self.cfg.handover_log_std)
+        self.ppo = PPO(self.env, self._ppo_config(shac.global_step), actor=shac.actor,
+                       critic=shac.critic if self.cfg.handover_critic else None, obs_normalizer=shac.obs_normalizer,
+                       start_step=shac.global_step, start_iteration=shac.iteration)
+        self.phase = "ppo"
+
+    def learn(self, callback=None) -> None:
+        """SHAC until ``pretrain_steps``, hand-over, then PPO until the total budget."""
+        if self.phase == "shac":
+            self.shac.learn(callback)
+            self.handover()
+        if self.ppo.global_step < self.total_steps:
+            self.ppo.learn(callback)
+
+    def state_dict(self) -> dict:
+        return dict(algo=self.algo, phase=self.phase, global_step=self.global_step, iteration=self.iteration,
+                    trainer=self.current.state_dict())
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore either phase; a PPO-phase state rebuilds the PPO trainer with its saved start step."""
+        if state["phase"] == "shac":
+            self.phase, self.ppo = "shac", None
+            self.shac.load_state_dict(state["trainer"])
+            return
+        inner = state["trainer"]
+        start = int(inner["start_step"])
+        self.ppo = PPO(self.env, self._ppo_config(start), actor=self.shac.actor,
+                       critic=self.shac.critic if self.cfg.handover_critic else None,
+                       obs_normalizer=self.shac.obs_normalizer, start_step=start)
+        self.ppo.load_state_dict(inner)
+        self.phase = "ppo"

@@ -1,0 +1,70 @@
+"""Actor and critic MLPs shared by PPO, SHAC and the hybrid hand-over.
+
+Inputs are normalised observations (B, obs_dim) float32. The actor is a Gaussian with a state-independent
+log-std and no tanh squashing; callers clip actions to the action space when sending them to an env.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+from torch.distributions import Normal
+
+ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU}
+
+
+def mlp(in_dim: int, out_dim: int, hidden_sizes: Sequence[int], activation: str, out_gain: float) -> nn.Sequential:
+    """Orthogonally initialised MLP (gain sqrt(2) on hidden layers, ``out_gain`` on the last), zero biases."""
+    if activation not in ACTIVATIONS:
+        raise ValueError(f"activation must be one of {sorted(ACTIVATIONS)}, got {activation!r}")
+    layers: list[nn.Module] = []
+    sizes = [in_dim, *hidden_sizes]
+    for a, b in zip(sizes[:-1], sizes[1:]):
+        layers += [_init(nn.Linear(a, b), math.sqrt(2.0)), ACTIVATIONS[activation]()]
+    layers.append(_init(nn.Linear(sizes[-1], out_dim), out_gain))
+    return nn.Sequential(*layers)
+
+
+def _init(layer: nn.Linear, gain: float) -> nn.Linear:
+    nn.init.orthogonal_(layer.weight, gain)
+    nn.init.zeros_(layer.bias)
+    return layer
+
+
+class GaussianActor(nn.Module):
+    """``a ~ N(mean(obs), exp(log_std))``; ``forward`` returns the mean (B, act_dim)."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden_sizes: Sequence[int] = (64, 64),
+                 activation: str = "tanh", log_std_init: float = 0.0):
+        super().__init__()
+        self.init_kwargs = dict(obs_dim=int(obs_dim), act_dim=int(act_dim), hidden_sizes=[int(h) for h in hidden_sizes],
+                                activation=activation, log_std_init=float(log_std_init))
+        self.mean_net = mlp(obs_dim, act_dim, hidden_sizes, activation, out_gain=0.01)
+        self.log_std = nn.Parameter(torch.full((act_dim,), float(log_std_init)))
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.mean_net(obs)
+
+    def distribution(self, obs: torch.Tensor) -> Normal:
+        """Diagonal Gaussian over actions; use ``.log_prob(a).sum(-1)`` for the joint log-density."""
+        mean = self.mean_net(obs)
+        return Normal(mean, self.log_std.exp().expand_as(mean))
+
+    def act(self, obs: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
+        """Mean action if ``deterministic`` else a sample (no gradient), (B, act_dim)."""
+        with torch.no_grad():
+            return self(obs) if deterministic else self.distribution(obs).sample()
+
+
+class Critic(nn.Module):
+    """State value ``V(obs)``, shape (B,)."""
+
+    def __init__(self, obs_dim: int, hidden_sizes: Sequence[int] = (64, 64), activation: str = "tanh"):
+        super().__init__()
+        self.init_kwargs = dict(obs_dim=int(obs_dim), hidden_sizes=[int(h) for h in hidden_sizes], activation=activation)
+        self.net = mlp(obs_dim, 1, hidden_sizes, activation, out_gain=1.0)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.net(obs).squeeze(-1)

@@ -1,0 +1,379 @@
+"""Proximal Policy Optimisation for a gymnasium ``VectorEnv`` with Box observation and action spaces.
+
+One readable file in the spirit of CleanRL's ``ppo_continuous_action.py``: clipped surrogate, GAE(lambda),
+optional value clipping, running observation and return normalisation, linear learning-rate decay, minibatched
+epochs, a Gaussian policy with state-independent log-std (no tanh; actions are clipped to the action space
+only when sent to the env) and global gradient-norm clipping.
+
+Autoreset: both gymnasium modes are supported, read from ``env.metadata["autoreset_mode"]`` (default NEXT_STEP).
+SAME_STEP: the observation returned with ``terminated | truncated`` is already the reset one and the true last
+observation is in ``info["final_obs"]``. NEXT_STEP: the returned observation is the last one and the following
+``step`` only resets that env (its action is ignored, reward 0); those dummy transitions are masked out.
+Time-outs (truncated and not terminated) are bootstrapped with gamma * V(final_obs); terminations are not.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from gymnasium.vector import AutoresetMode
+
+from .networks import Critic, GaussianActor
+from .normalization import ObsNormalizer, RewardNormalizer
+
+
+@dataclass
+class PPOConfig:
+    """PPO hyperparameters (names follow the course assignment's flags where they exist)."""
+
+    num_steps: int = 64
+    """rollout length per environment: env steps collected by each env between updates"""
+    num_envs: int = 64
+    """number of parallel environments (CLI: --num-processes)"""
+    num_env_steps: int = 1_000_000
+    """total environment steps (all envs together) to train for, rounded up to whole rollouts"""
+    lr: float = 3e-4
+    """Adam learning rate of actor and critic"""
+    use_linear_lr_decay: bool = True
+    """decay the learning rate linearly to 0 over num_env_steps"""
+    entropy_coef: float = 0.0
+    """weight of the entropy bonus"""
+    value_loss_coef: float = 0.5
+    """weight of the value loss"""
+    ppo_epoch: int = 10
+    """optimisation epochs over each rollout"""
+    num_mini_batch: int = 32
+    """minibatches per epoch (the rollout of num_steps * num_envs transitions is split into this many)"""
+    clip_param: float = 0.2
+    """PPO ratio clipping epsilon (also the value clipping range when clip_value_loss)"""
+    clip_value_loss: bool = True
+    """clip the value update around the old values (PPO2-style)"""
+    gamma: float = 0.99
+    """discount factor"""
+    gae_lambda: float = 0.95
+    """GAE lambda"""
+    max_grad_norm: float = 0.5
+    """global gradient-norm clip of actor and critic together"""
+    norm_adv: bool = True
+    """normalise advantages per minibatch"""
+    norm_obs: bool = True
+    """normalise observations with running mean/var (statistics are saved in checkpoints)"""
+    norm_reward: bool = True
+    """divide rewards by the running std of the discounted return"""
+    bootstrap_timeouts: bool = True
+    """bootstrap truncated (time-out) steps with gamma * V(final_obs); False treats them like terminations"""
+    hidden_sizes: tuple[int, ...] = (64, 64)
+    """hidden layer sizes of actor and critic MLPs"""
+    activation: str = "tanh"
+    """hidden activation: tanh, relu or elu"""
+    log_std_init: float = 0.0
+    """initial log standard deviation of the Gaussian policy"""
+    adam_eps: float = 1e-5
+    """Adam epsilon"""
+    seed: int = 1
+    """seed of torch and of the env resets"""
+
+    def __post_init__(self):
+        for name in ("num_steps", "num_envs", "num_env_steps", "ppo_epoch", "num_mini_batch"):
+            require(name, getattr(self, name), getattr(self, name) > 0, "must be a positive integer")
+        for name in ("lr", "clip_param", "max_grad_norm", "adam_eps"):
+            require(name, getattr(self, name), getattr(self, name) > 0, "must be > 0")
+        for name in ("entropy_coef", "value_loss_coef"):
+            require(name, getattr(self, name), getattr(self, name) >= 0, "must be >= 0")
+        for name in ("gamma", "gae_lambda"):
+            require(name, getattr(self, name), 0 <= getattr(self, name) <= 1, "must be in [0, 1]")
+        require("num_mini_batch", self.num_mini_batch, self.num_mini_batch <= self.num_steps * self.num_envs,
+               f"must be <= num_steps * num_envs = {self.num_steps * self.num_envs}")
+        self.hidden_sizes = tuple(int(h) for h in self.hidden_sizes)
+
+
+def require(name: str, value, ok: bool, what: str) -> None:
+    if not ok:
+        raise ValueError(f"{name} {what}, got {value!r}")
+
+
+# ----------------------------------------------------------------------------------------------- pure functions
+def compute_gae(rewards: torch.Tensor, values: torch.Tensor, next_values: torch.Tensor,
+                terminations: torch.Tensor, dones: torch.Tensor, gamma: float, lam: float) -> torch.Tensor:
+    """Generalised advantage estimates, all arguments and the result of shape (T, N).
+
+    Convention (step ``t`` is the transition s_t --a_t--> s_{t+1}, reward r_t):
+      - ``values[t]`` = V(s_t); ``next_values[t]`` = V(s_{t+1}) where s_{t+1} is the true successor, i.e. the
+        final observation (pre-reset) when the episode ended at step t;
+      - ``terminations[t]``: s_{t+1} is terminal, so it is not bootstrapped;
+      - ``dones[t]`` = terminated | truncated: the episode ended at t, so the trace stops there.
+    ``delta_t = r_t + gamma * (1 - terminations_t) * next_values_t - values_t`` and
+    ``A_t = delta_t + gamma * lam * (1 - dones_t) * A_{t+1}`` with ``A_T = 0`` (the last step is bootstrapped
+    through ``next_values``). A time-out is thus bootstrapped with gamma * V(final_obs), exactly as if that term
+    were added to its reward and the step treated as terminal. Returns are ``A + values``.
+    """
+    not_term = 1.0 - terminations.to(rewards.dtype)
+    not_done = 1.0 - dones.to(rewards.dtype)
+    deltas = rewards + gamma * not_term * next_values - values
+    adv = torch.zeros_like(rewards)
+    last = torch.zeros_like(rewards[0])
+    for t in reversed(range(rewards.shape[0])):
+        last = deltas[t] + gamma * lam * not_done[t] * last
+        adv[t] = last
+    return adv
+
+
+def ppo_policy_loss(new_logp: torch.Tensor, old_logp: torch.Tensor, adv: torch.Tensor, clip: float) -> torch.Tensor:
+    """Clipped surrogate ``-mean(min(ratio * adv, clip(ratio, 1 - clip, 1 + clip) * adv))``, ratio = exp(new - old)."""
+    ratio = torch.exp(new_logp - old_logp)
+    return -torch.min(ratio * adv, torch.clamp(ratio, 1.0 - clip, 1.0 + clip) * adv).mean()
+
+
+def ppo_value_loss(new_v: torch.Tensor, old_v: torch.Tensor, returns: torch.Tensor, clip: float | None) -> torch.Tensor:
+    """``0.5 * mean((new_v - returns)^2)``; with ``clip``, the elementwise max of that error and the error of
+    ``old_v + clamp(new_v - old_v, -clip, clip)`` (PPO2 value clipping)."""
+    err = (new_v - returns).square()
+    if clip is not None:
+        clipped = old_v + torch.clamp(new_v - old_v, -clip, clip)
+        err = torch.max(err, (clipped - returns).square())
+    return 0.5 * err.mean()
+
+
+# ------------------------------------------------------------------------------------------------- env helpers
+def to_numpy(x) -> np.ndarray:
+    """numpy view of an env output (numpy array, torch tensor or scalar)."""
+    if isinstance(x, torch.Tensor):
+        return x.detach().cpu().numpy()
+    return np.asarray(x)
+
+
+def get_autoreset_mode(env) -> AutoresetMode:
+    """The env's ``metadata["autoreset_mode"]`` (gymnasium's default NEXT_STEP when absent); DISABLED is rejected."""
+    mode = env.metadata.get("autoreset_mode", AutoresetMode.NEXT_STEP)
+    mode = mode if isinstance(mode, AutoresetMode) else AutoresetMode(mode)
+    if mode == AutoresetMode.DISABLED:
+        raise ValueError("vector env has autoreset_mode DISABLED; training needs NEXT_STEP or SAME_STEP autoreset")
+    return mode
+
+
+def successor_obs(next_obs: np.ndarray, info: dict, dones: np.ndarray, mode: AutoresetMode) -> np.ndarray:
+    """True next observations (N, obs_dim): ``info["final_obs"]`` rows replace reset ones in SAME_STEP mode."""
+    if mode != AutoresetMode.SAME_STEP or not dones.any():
+        return next_obs
+    if "final_obs" not in info:
+        raise KeyError("SAME_STEP autoreset env ended an episode without info['final_obs']")
+    final = info["final_obs"]
+    out = next_obs.copy()
+    idx = np.flatnonzero(dones)
+    if isinstance(final, np.ndarray) and final.dtype == object:  # SyncVectorEnv: one array per env, None elsewhere
+        out[idx] = np.stack([np.asarray(final[i], dtype=out.dtype) for i in idx])
+    else:
+        out[idx] = to_numpy(final)[idx]
+    return out
+
+
+def info_sums(info: dict, valid: np.ndarray, keys=None, prefix: str | None = None) -> dict[str, tuple[float, int]]:
+    """(sum, count) over ``valid`` rows of per-env info entries (N,), selected by name or by ``prefix``.
+
+    Respects gymnasium's ``info["_key"]`` masks; non-numeric or differently shaped entries are skipped.
+    """
+    out = {}
+    for key, value in info.items():
+        if key.startswith("_") or not ((keys is not None and key in keys) or (prefix and key.startswith(prefix))):
+            continue
+        try:
+            arr = to_numpy(value).astype(np.float64)
+        except (TypeError, ValueError):
+            continue
+        if arr.shape != valid.shape:
+            continue
+        mask = valid & to_numpy(info.get("_" + key, np.ones_like(valid))).astype(bool)
+        out[key] = (float(arr[mask].sum()), int(mask.sum()))
+    return out
+
+
+def add_sums(acc: dict[str, list], sums: dict[str, tuple[float, int]]) -> None:
+    """Accumulate ``info_sums`` results into ``acc[key] = [sum, count]``."""
+    for key, (s, n) in sums.items():
+        a = acc.setdefault(key, [0.0, 0])
+        a[0] += s
+        a[1] += n
+
+
+# ------------------------------------------------------------------------------------------------------ agent
+class PPO:
+    """PPO trainer holding the actor, critic, normalisers, optimiser and the env's current observation.
+
+    ``actor``/``critic``/``obs_normalizer`` may be passed in (hybrid hand-over); otherwise they are built from
+    ``cfg``. Steps and iterations count on from ``start_step``/``start_iteration``.
+    """
+
+    algo = "ppo"
+
+    def __init__(self, env, cfg: PPOConfig, actor: GaussianActor | None = None, critic: Critic | None = None,
+                 obs_normalizer: ObsNormalizer | None = None, start_step: int = 0, start_iteration: int = 0):
+        self.env, self.cfg = env, cfg
+        torch.manual_seed(cfg.seed)
+        obs_dim = int(np.prod(env.single_observation_space.shape))
+        act_dim = int(np.prod(env.single_action_space.shape))
+        self.num_envs = env.num_envs
+        if actor is None:
+            actor = GaussianActor(obs_dim, act_dim, cfg.hidden_sizes, cfg.activation, cfg.log_std_init)
+        self.actor = actor
+        self.critic = Critic(obs_dim, cfg.hidden_sizes, cfg.activation) if critic is None else critic
+        self.obs_normalizer = ObsNormalizer(obs_dim, cfg.norm_obs) if obs_normalizer is None else obs_normalizer
+        self.reward_normalizer = RewardNormalizer(self.num_envs, cfg.gamma, cfg.norm_reward)
+        self.optimizer = torch.optim.Adam([*self.actor.parameters(), *self.critic.parameters()],
+                                          lr=cfg.lr, eps=cfg.adam_eps, fused=True)
+        self.act_low = torch.as_tensor(env.single_action_space.low, dtype=torch.float32)
+        self.act_high = torch.as_tensor(env.single_action_space.high, dtype=torch.float32)
+        self.mode = get_autoreset_mode(env)
+        self.start_step = self.global_step = int(start_step)
+        self.iteration = int(start_iteration)
+        self.reset_env(cfg.seed)
+
+    @property
+    def end_step(self) -> int:
+        return self.start_step + self.cfg.num_env_steps
+
+    def reset_env(self, seed: int | None) -> None:
+        """Reset all envs and the per-episode bookkeeping."""
+        obs, _ = self.env.reset(seed=seed)
+        self._obs = torch.as_tensor(to_numpy(obs), dtype=torch.float32).reshape(self.num_envs, -1)
+        self._pending_reset = np.zeros(self.num_envs, dtype=bool)  # NEXT_STEP: next step of these envs only resets
+        self._ep_return = np.zeros(self.num_envs)
+        self._ep_length = np.zeros(self.num_envs, dtype=np.int64)
+        self.reward_normalizer.returns.zero_()
+
+    def collect_rollout(self) -> dict:
+        """Run ``num_steps`` steps in every env; returns (T, N, ...) tensors plus episode statistics."""
+        T, N = self.cfg.num_steps, self.num_envs
+        obs_dim, act_dim = self._obs.shape[1], self.act_low.shape[0]
+        buf = dict(obs=torch.zeros(T, N, obs_dim), next_obs=torch.zeros(T, N, obs_dim),
+                   actions=torch.zeros(T, N, act_dim), logp=torch.zeros(T, N), rewards=torch.zeros(T, N),
+                   terminations=torch.zeros(T, N, dtype=torch.bool), dones=torch.zeros(T, N, dtype=torch.bool),
+                   valid=torch.ones(T, N, dtype=torch.bool))
+        episodes, lengths, terms = [], [], {}
+        for t in range(T):
+            self.obs_normalizer.update(self._obs)
+            obs_n = self.obs_normalizer(self._obs)
+            with torch.no_grad():
+                dist = self.actor.distribution(obs_n)
+                action = dist.sample()
+                logp = dist.log_prob(action).sum(-1)
+            env_action = torch.clamp(action, self.act_low, self.act_high).numpy()
+            next_obs, reward, term, trunc, info = self.env.step(env_action)
+            next_obs = to_numpy(next_obs).astype(np.float32).reshape(N, -1)
+            reward = to_numpy(reward).astype(np.float64).reshape(N)
+            term, trunc = to_numpy(term).astype(bool).reshape(N), to_numpy(trunc).astype(bool).reshape(N)
+            valid = ~self._pending_reset
+            done = (term | trunc) & valid
+            succ = torch.as_tensor(successor_obs(next_obs, info, done, self.mode))
+            valid_t, done_t = torch.as_tensor(valid), torch.as_tensor(done)
+            buf["obs"][t], buf["next_obs"][t] = obs_n, self.obs_normalizer(succ)
+            buf["actions"][t], buf["logp"][t] = action, logp
+            buf["rewards"][t] = self.reward_normalizer(torch.as_tensor(reward), done_t, valid_t)
+            buf["terminations"][t], buf["dones"][t], buf["valid"][t] = torch.as_tensor(term & valid), done_t, valid_t
+            self._ep_return[valid] += reward[valid]
+            self._ep_length[valid] += 1
+            for i in np.flatnonzero(done):
+                episodes.append(self._ep_return[i])
+                lengths.append(self._ep_length[i])
+                self._ep_return[i], self._ep_length[i] = 0.0, 0
+            add_sums(terms, info_sums(info, valid, prefix="reward_"))
+            if self.mode == AutoresetMode.NEXT_STEP:
+                self._pending_reset = done
+            self._obs = torch.as_tensor(next_obs)
+        with torch.no_grad():
+            buf["values"] = self.critic(buf["obs"])
+            buf["next_values"] = self.critic(buf["next_obs"])
+        terminal = buf["terminations"] if self.cfg.bootstrap_timeouts else buf["dones"]
+        buf["advantages"] = compute_gae(buf["rewards"], buf["values"], buf["next_values"], terminal, buf["dones"],
+                                        self.cfg.gamma, self.cfg.gae_lambda)
+        buf["returns"] = buf["advantages"] + buf["values"]
+        buf["episode_returns"], buf["episode_lengths"] = episodes, lengths
+        buf["reward_terms"] = {k: s / n for k, (s, n) in terms.items() if n > 0}
+        return buf
+
+    def update(self, buf: dict) -> dict:
+        """``ppo_epoch`` epochs of minibatch updates on the valid transitions of a rollout; returns mean losses."""
+        cfg = self.cfg
+        valid = buf["valid"].reshape(-1)
+        b = {k: buf[k].reshape(-1, *buf[k].shape[2:])[valid]
+             for k in ("obs", "actions", "logp", "advantages", "returns", "values")}
+        n = b["obs"].shape[0]
+        params = [*self.actor.parameters(), *self.critic.parameters()]
+        stats = dict(policy_loss=[], value_loss=[], entropy=[], approx_kl=[], clipfrac=[], grad_norm=[])
+        for _ in range(cfg.ppo_epoch):
+            for idx in torch.randperm(n).tensor_split(min(cfg.num_mini_batch, n)):
+                dist = self.actor.distribution(b["obs"][idx])
+                new_logp = dist.log_prob(b["actions"][idx]).sum(-1)
+                entropy = dist.entropy().sum(-1).mean()
+                adv = b["advantages"][idx]
+                if cfg.norm_adv and adv.numel() > 1:
+                    adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+                pg_loss = ppo_policy_loss(new_logp, b["logp"][idx], adv, cfg.clip_param)
+                v_loss = ppo_value_loss(self.critic(b["obs"][idx]), b["values"][idx], b["returns"][idx],
+                                        cfg.clip_param if cfg.clip_value_loss else None)
+                loss = pg_loss - cfg.entropy_coef * entropy + cfg.value_loss_coef * v_loss
+                self.optimizer.zero_grad()
+                loss.backward()
+                grad_norm = torch.nn.utils.clip_grad_norm_(params, cfg.max_grad_norm)
+                self.optimizer.step()
+                with torch.no_grad():
+                    log_ratio = new_logp - b["logp"][idx]
+                    stats["approx_kl"].append(((log_ratio.exp() - 1) - log_ratio).mean().item())
+                    stats["clipfrac"].append(((log_ratio.exp() - 1).abs() > cfg.clip_param).float().mean().item())
+                stats["policy_loss"].append(pg_loss.item())
+                stats["value_loss"].append(v_loss.item())
+                stats["entropy"].append(entropy.item())
+                stats["grad_norm"].append(float(grad_norm))
+        out = {k: float(np.mean(v)) for k, v in stats.items()}
+        var_ret = b["returns"].var().item()
+        out["explained_variance"] = float("nan") if var_ret == 0 else 1 - (b["returns"] - b["values"]).var().item() / var_ret
+        return out
+
+    def train_iteration(self) -> dict:
+        """Collect one rollout and update; returns the iteration's metrics (see ``learn``)."""
+        t0 = time.perf_counter()
+        lr = self.cfg.lr
+        if self.cfg.use_linear_lr_decay:
+            lr *= 1.0 - (self.global_step - self.start_step) / self.cfg.num_env_steps
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr
+        buf = self.collect_rollout()
+        stats = self.update(buf)
+        steps = self.cfg.num_steps * self.num_envs
+        self.global_step += steps
+        self.iteration += 1
+        eps = buf["episode_returns"]
+        metrics = dict(algo=self.algo, iteration=self.iteration, env_steps=self.global_step,
+                       fps=steps / (time.perf_counter() - t0), lr=lr,
+                       episode_return=float(np.mean(eps)) if eps else float("nan"),
+                       episode_length=float(np.mean(buf["episode_lengths"])) if eps else float("nan"),
+                       episodes=len(eps), action_std=self.actor.log_std.exp().mean().item(), **stats)
+        metrics.update(buf["reward_terms"])
+        return metrics
+
+    def learn(self, callback=None) -> None:
+        """Train until ``end_step``; ``callback(self, metrics)`` runs after every iteration."""
+        while self.global_step < self.end_step:
+            metrics = self.train_iteration()
+            if callback is not None:
+                callback(self, metrics)
+
+    def state_dict(self) -> dict:
+        """Everything needed to continue training (tensors, dicts and numbers only)."""
+        return dict(algo=self.algo, global_step=self.global_step, start_step=self.start_step, iteration=self.iteration,
+                    actor=self.actor.state_dict(), actor_kwargs=self.actor.init_kwargs,
+                    critic=self.critic.state_dict(), critic_kwargs=self.critic.init_kwargs,
+                    obs_normalizer=self.obs_normalizer.state_dict(),
+                    reward_normalizer=self.reward_normalizer.state_dict(), optimizer=self.optimizer.state_dict())
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore a ``state_dict``; the envs are reset (seeded with seed + global_step)."""
+        self.actor.load_state_dict(state["actor"])
+        self.critic.load_state_dict(state["critic"])
+        self.obs_normalizer.load_state_dict(state["obs_normalizer"])
+        self.reward_normalizer.load_state_dict(state["reward_normalizer"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.global_step, self.start_step = int(state["global_step"]), int(state["start_step"])
+        self.iteration = int(state["iteration"])
+        self.reset_env(self.cfg.seed + self.global_step)

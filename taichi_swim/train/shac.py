@@ -1,0 +1,289 @@
+"""Short-Horizon Actor-Critic (SHAC, Xu et al. 2022): analytic policy gradients through a differentiable env.
+
+Each iteration rolls the policy for ``horizon`` steps in every env, keeping the autograd tape from the window's
+first state. The actor loss is the negative discounted window return plus a discounted terminal value from a
+target critic, ``-(sum_t gamma^t r_t + gamma^H V(s_H)) / (H * N)`` with episode ends inside the window splitting
+it into segments (terminations bootstrap 0, time-outs V(final_obs)). The critic regresses TD(lambda) targets of
+the window (computed with the target critic), then the target critic is moved towards it. ``env.detach()`` cuts
+the tape between windows. Actor, critic and observation normaliser are the classes PPO uses, so hybrid training
+can hand them over; SHAC acts with the actor's mean (plus optional reparameterised noise).
+"""
+from __future__ import annotations
+
+import copy
+import time
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from .networks import Critic, GaussianActor
+from .normalization import ObsNormalizer
+from .ppo import add_sums, compute_gae, info_sums, require
+
+
+@runtime_checkable
+class DifferentiableVectorEnv(Protocol):
+    """Batched env whose steps are differentiable torch operations.
+
+    ``diff_step`` returns ``(obs (N, obs_dim) float32, reward (N,), terminated (N,) bool, truncated (N,) bool,
+    info)``; reward and obs carry autograd graphs back to the actions and, through the state, to earlier actions.
+    Envs that finished are reset in the same call; ``info["final_obs"]`` (N, obs_dim) holds the pre-reset
+    (differentiable) observation of those rows. ``detach()`` cuts the tape at the current state.
+    """
+
+    num_envs: int
+    single_observation_space: gym.spaces.Box
+    single_action_space: gym.spaces.Box
+
+    def diff_reset(self, seed: int | None = None) -> torch.Tensor: ...
+
+    def diff_step(self, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, dict]: ...
+
+    def detach(self) -> None: ...
+
+
+def as_differentiable(env) -> DifferentiableVectorEnv:
+    """``env`` (or its ``unwrapped``) if it implements ``DifferentiableVectorEnv``, else a ``TypeError``."""
+    for candidate in (env, getattr(env, "unwrapped", env)):
+        if all(callable(getattr(candidate, name, None)) for name in ("diff_reset", "diff_step", "detach")):
+            return candidate
+    raise TypeError(f"env {type(env).__name__} is not differentiable: it has no diff_step/diff_reset/detach "
+                    "(gradient-based training needs a DifferentiableVectorEnv)")
+
+
+@dataclass
+class SHACConfig:
+    """SHAC hyperparameters (defaults follow the paper's locomotion settings, scaled to small networks)."""
+
+    horizon: int = 32
+    """short horizon H: differentiable steps per window before the tape is cut"""
+    num_envs: int = 64
+    """number of parallel environments (CLI: --num-processes)"""
+    num_env_steps: int = 1_000_000
+    """total environment steps (all envs together), rounded up to whole windows"""
+    actor_lr: float = 2e-3
+    """Adam learning rate of the actor"""
+    critic_lr: float = 2e-3
+    """Adam learning rate of the critic"""
+    use_linear_lr_decay: bool = True
+    """decay both learning rates linearly to 0 over num_env_steps"""
+    adam_betas: tuple[float, ...] = (0.7, 0.95)
+    """Adam betas of actor and critic"""
+    critic_iterations: int = 16
+    """critic epochs over each window's data"""
+    critic_num_mini_batch: int = 4
+    """critic minibatches per epoch"""
+    gamma: float = 0.99
+    """discount factor"""
+    gae_lambda: float = 0.95
+    """lambda of the critic's TD(lambda) targets"""
+    target_tau: float = 0.8
+    """soft target update target <- (1 - tau) * target + tau * critic per iteration (SHAC's alpha = 1 - tau)"""
+    actor_max_grad_norm: float = 1.0
+    """gradient-norm clip of the actor"""
+    critic_max_grad_norm: float = 1.0
+    """gradient-norm clip of the critic"""
+    exploration_std: float = 0.0
+    """std of reparameterised Gaussian noise added to the mean action during rollouts (0 = deterministic)"""
+    norm_obs: bool = True
+    """normalise observations with running mean/var (statistics are saved in checkpoints)"""
+    hidden_sizes: tuple[int, ...] = (64, 64)
+    """hidden layer sizes of actor and critic MLPs"""
+    activation: str = "tanh"
+    """hidden activation: tanh, relu or elu"""
+    seed: int = 1
+    """seed of torch and of the env resets"""
+
+    def __post_init__(self):
+        for name in ("horizon", "num_envs", "num_env_steps", "critic_iterations", "critic_num_mini_batch"):
+            require(name, getattr(self, name), getattr(self, name) > 0, "must be a positive integer")
+        for name in ("actor_lr", "critic_lr", "actor_max_grad_norm", "critic_max_grad_norm"):
+            require(name, getattr(self, name), getattr(self, name) > 0, "must be > 0")
+        for name in ("gamma", "gae_lambda"):
+            require(name, getattr(self, name), 0 <= getattr(self, name) <= 1, "must be in [0, 1]")
+        require("target_tau", self.target_tau, 0 < self.target_tau <= 1, "must be in (0, 1]")
+        require("exploration_std", self.exploration_std, self.exploration_std >= 0, "must be >= 0")
+        require("adam_betas", self.adam_betas, len(self.adam_betas) == 2 and all(0 <= b < 1 for b in self.adam_betas),
+               "must be two numbers in [0, 1)")
+        self.adam_betas = tuple(float(b) for b in self.adam_betas)
+        self.hidden_sizes = tuple(int(h) for h in self.hidden_sizes)
+
+
+def lambda_returns(rewards: torch.Tensor, next_values: torch.Tensor, terminations: torch.Tensor,
+                   dones: torch.Tensor, gamma: float, lam: float) -> torch.Tensor:
+    """TD(lambda) targets (T, N) from rewards and successor values only (conventions of ``compute_gae``).
+
+    ``G_t = r_t + gamma * [(1 - lam) V'_t + lam * G_{t+1}]`` with ``V'_t = (1 - term_t) * next_values_t``, and
+    ``G_t = r_t + gamma * V'_t`` when the episode ended at t or t is the window's last step.
+    """
+    values = torch.cat([torch.zeros_like(next_values[:1]), next_values[:-1]])  # V(s_t) = V'(s_{t-1}) where it matters
+    return compute_gae(rewards, values, next_values, terminations, dones, gamma, lam) + values
+
+
+def shac_rollout(env: DifferentiableVectorEnv, actor: GaussianActor, obs_normalizer: ObsNormalizer,
+                 target_critic: Critic, obs: torch.Tensor, horizon: int, gamma: float,
+                 exploration_std: float = 0.0, update_normalizer: bool = True) -> dict:
+    """Roll ``horizon`` differentiable steps from ``obs`` (N, obs_dim) and build the SHAC actor loss.
+
+    Returns ``actor_loss`` (scalar, with graph into the actor), detached (H, N) ``rewards``, ``next_values``
+    (target-critic value of each successor, 0 after terminations), ``terminations``, ``dones``, the normalised
+    observations ``obs`` (H, N, obs_dim), the last observation ``last_obs`` (with graph) and the per-step infos.
+    """
+    space = env.single_action_space
+    low = torch.as_tensor(space.low, dtype=torch.float32)
+    high = torch.as_tensor(space.high, dtype=torch.float32)
+    n = obs.shape[0]
+    discount = torch.ones(n)        # gamma^k since the start of the current segment
+    segment_return = torch.zeros(n)  # discounted reward since the start of the current segment (with graph)
+    loss = torch.zeros(())
+    out = {k: [] for k in ("obs", "rewards", "next_values", "terminations", "dones", "infos")}
+    for t in range(horizon):
+        if update_normalizer:
+            obs_normalizer.update(obs)
+        obs_n = obs_normalizer(obs)
+        action = actor(obs_n)
+        if exploration_std > 0:
+            action = action + exploration_std * torch.randn_like(action)
+        next_obs, reward, term, trunc, info = env.diff_step(torch.clamp(action, low, high))
+        term, trunc = torch.as_tensor(term, dtype=torch.bool), torch.as_tensor(trunc, dtype=torch.bool)
+        done = term | trunc
+        successor = torch.where(done[:, None], info["final_obs"], next_obs) if bool(done.any()) else next_obs
+        next_value = torch.where(term, torch.zeros(()), target_critic(obs_normalizer(successor)))
+        segment_return = segment_return + discount * reward
+        ends = done if t < horizon - 1 else torch.ones_like(done)
+        loss = loss - torch.where(ends, segment_return + gamma * discount * next_value, torch.zeros(())).sum()
+        discount = torch.where(done, torch.ones(()), discount * gamma)
+        segment_return = torch.where(done, torch.zeros(()), segment_return)
+        for key, value in (("obs", obs_n), ("rewards", reward), ("next_values", next_value),
+                           ("terminations", term), ("dones", done)):
+            out[key].append(value.detach())
+        out["infos"].append(info)
+        obs = next_obs
+    result = {k: torch.stack(v) for k, v in out.items() if k != "infos"}
+    result.update(actor_loss=loss / (horizon * n), last_obs=obs, infos=out["infos"])
+    return result
+
+
+class SHAC:
+    """SHAC trainer holding actor, critic, target critic, normaliser, optimisers and the env's current obs."""
+
+    algo = "shac"
+
+    def __init__(self, env, cfg: SHACConfig, start_step: int = 0, start_iteration: int = 0):
+        self.env, self.cfg = as_differentiable(env), cfg
+        torch.manual_seed(cfg.seed)
+        obs_dim = int(np.prod(self.env.single_observation_space.shape))
+        act_dim = int(np.prod(self.env.single_action_space.shape))
+        self.num_envs = self.env.num_envs
+        self.actor = GaussianActor(obs_dim, act_dim, cfg.hidden_sizes, cfg.activation)
+        self.critic = Critic(obs_dim, cfg.hidden_sizes, cfg.activation)
+        self.target_critic = copy.deepcopy(self.critic).requires_grad_(False)
+        self.obs_normalizer = ObsNormalizer(obs_dim, cfg.norm_obs)
+        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=cfg.actor_lr, betas=cfg.adam_betas,
+                                                fused=True)
+        self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), lr=cfg.critic_lr, betas=cfg.adam_betas,
+                                                 fused=True)
+        self.start_step = self.global_step = int(start_step)
+        self.iteration = int(start_iteration)
+        self.reset_env(cfg.seed)
+
+    @property
+    def end_step(self) -> int:
+        return self.start_step + self.cfg.num_env_steps
+
+    def reset_env(self, seed: int | None) -> None:
+        """Reset all envs and the per-episode bookkeeping."""
+        self._obs = self.env.diff_reset(seed=seed).detach()
+        self._ep_return = np.zeros(self.num_envs)
+        self._ep_length = np.zeros(self.num_envs, dtype=np.int64)
+
+    def _train_critic(self, obs: torch.Tensor, targets: torch.Tensor) -> float:
+        cfg = self.cfg
+        obs, targets = obs.reshape(-1, obs.shape[-1]), targets.reshape(-1)
+        losses = []
+        for _ in range(cfg.critic_iterations):
+            for idx in torch.randperm(obs.shape[0]).tensor_split(min(cfg.critic_num_mini_batch, obs.shape[0])):
+                loss = (self.critic(obs[idx]) - targets[idx]).square().mean()
+                self.critic_optimizer.zero_grad()
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(self.critic.parameters(), cfg.critic_max_grad_norm)
+                self.critic_optimizer.step()
+                losses.append(loss.item())
+        with torch.no_grad():
+            for p_target, p in zip(self.target_critic.parameters(), self.critic.parameters()):
+                p_target.lerp_(p, cfg.target_tau)
+        return float(np.mean(losses[-cfg.critic_num_mini_batch:]))
+
+    def train_iteration(self) -> dict:
+        """One window: actor step on the analytic gradient, critic fit, target update, ``env.detach()``."""
+        cfg = self.cfg
+        t0 = time.perf_counter()
+        frac = 1.0 - (self.global_step - self.start_step) / cfg.num_env_steps if cfg.use_linear_lr_decay else 1.0
+        for opt, lr in ((self.actor_optimizer, cfg.actor_lr), (self.critic_optimizer, cfg.critic_lr)):
+            for group in opt.param_groups:
+                group["lr"] = lr * frac
+        roll = shac_rollout(self.env, self.actor, self.obs_normalizer, self.target_critic, self._obs, cfg.horizon,
+                            cfg.gamma, cfg.exploration_std)
+        self.actor_optimizer.zero_grad()
+        roll["actor_loss"].backward()
+        grad_norm = float(torch.nn.utils.clip_grad_norm_(self.actor.parameters(), cfg.actor_max_grad_norm))
+        if np.isfinite(grad_norm):
+            self.actor_optimizer.step()
+        targets = lambda_returns(roll["rewards"], roll["next_values"], roll["terminations"], roll["dones"],
+                                 cfg.gamma, cfg.gae_lambda)
+        critic_loss = self._train_critic(roll["obs"], targets)
+        self.env.detach()
+        self._obs = roll["last_obs"].detach()
+
+        episodes, lengths, terms = [], [], {}
+        valid = np.ones(self.num_envs, dtype=bool)
+        for reward, done, info in zip(roll["rewards"].numpy(), roll["dones"].numpy(), roll["infos"]):
+            self._ep_return += reward
+            self._ep_length += 1
+            for i in np.flatnonzero(done):
+                episodes.append(self._ep_return[i])
+                lengths.append(self._ep_length[i])
+                self._ep_return[i], self._ep_length[i] = 0.0, 0
+            add_sums(terms, info_sums(info, valid, prefix="reward_"))
+        steps = cfg.horizon * self.num_envs
+        self.global_step += steps
+        self.iteration += 1
+        metrics = dict(algo=self.algo, iteration=self.iteration, env_steps=self.global_step,
+                       fps=steps / (time.perf_counter() - t0), lr=cfg.actor_lr * frac,
+                       episode_return=float(np.mean(episodes)) if episodes else float("nan"),
+                       episode_length=float(np.mean(lengths)) if episodes else float("nan"), episodes=len(episodes),
+                       actor_loss=roll["actor_loss"].item(), critic_loss=critic_loss, actor_grad_norm=grad_norm,
+                       target_value_mean=targets.mean().item())
+        metrics.update({k: s / n for k, (s, n) in terms.items() if n > 0})
+        return metrics
+
+    def learn(self, callback=None) -> None:
+        """Train until ``end_step``; ``callback(self, metrics)`` runs after every iteration."""
+        while self.global_step < self.end_step:
+            metrics = self.train_iteration()
+            if callback is not None:
+                callback(self, metrics)
+
+    def state_dict(self) -> dict:
+        """Everything needed to continue training (tensors, dicts and numbers only)."""
+        return dict(algo=self.algo, global_step=self.global_step, start_step=self.start_step, iteration=self.iteration,
+                    actor=self.actor.state_dict(), actor_kwargs=self.actor.init_kwargs,
+                    critic=self.critic.state_dict(), critic_kwargs=self.critic.init_kwargs,
+                    target_critic=self.target_critic.state_dict(), obs_normalizer=self.obs_normalizer.state_dict(),
+                    actor_optimizer=self.actor_optimizer.state_dict(),
+                    critic_optimizer=self.critic_optimizer.state_dict())
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore a ``state_dict``; the envs are reset (seeded with seed + global_step)."""
+        self.actor.load_state_dict(state["actor"])
+        self.critic.load_state_dict(state["critic"])
+        self.target_critic.load_state_dict(state["target_critic"])
+        self.obs_normalizer.load_state_dict(state["obs_normalizer"])
+        self.actor_optimizer.load_state_dict(state["actor_optimizer"])
+        self.critic_optimizer.load_state_dict(state["critic_optimizer"])
+        self.global_step, self.start_step = int(state["global_step"]), int(state["start_step"])
+        self.iteration = int(state["iteration"])
+        self.reset_env(self.cfg.seed + self.global_step)

@@ -1,0 +1,124 @@
+"""SHAC: learning the toy task, analytic actor-loss gradient, TD(lambda) targets, hybrid hand-over."""
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import toy_envs
+from taichi_swim.evaluate import evaluate_policy
+from taichi_swim.train.hybrid import Hybrid, HybridConfig
+from taichi_swim.train.networks import Critic, GaussianActor
+from taichi_swim.train.normalization import ObsNormalizer
+from taichi_swim.train.ppo import PPOConfig
+from taichi_swim.train.shac import SHAC, DifferentiableVectorEnv, SHACConfig, lambda_returns, shac_rollout
+
+torch.set_num_threads(1)
+
+
+def test_toy_env_implements_protocol():
+    assert isinstance(toy_envs.PointMassVecEnv(2), DifferentiableVectorEnv)
+    sync = gym.make_vec(toy_envs.POINT_MASS_SYNC_ID, num_envs=2, vectorization_mode="sync")
+    assert not isinstance(sync, DifferentiableVectorEnv)
+    with pytest.raises(TypeError, match="not differentiable"):
+        SHAC(sync, SHACConfig(num_envs=2))
+
+
+def test_shac_learns_point_mass():
+    env = gym.make_vec(toy_envs.POINT_MASS_ID, num_envs=32)
+    cfg = SHACConfig(num_envs=32, horizon=16, num_env_steps=32 * 16 * 20, critic_iterations=8, actor_lr=5e-3, seed=0)
+    shac = SHAC(env, cfg)
+    before = evaluate_policy(env, shac.actor, shac.obs_normalizer, 16, deterministic=True, seed=123)["return_mean"]
+    shac.learn()
+    after = evaluate_policy(env, shac.actor, shac.obs_normalizer, 16, deterministic=True, seed=123)["return_mean"]
+    assert before < -8.0
+    assert after > -1.5  # optimum about -0.6
+
+
+@pytest.mark.parametrize("episode_steps, horizon", [(20, 1), (1, 2)])
+def test_actor_loss_gradient_matches_hand_and_finite_difference(episode_steps, horizon):
+    """Linear actor a = W p + b and linear critic V = w.p + c on the point mass p' = p + 0.2 a.
+
+    With 1-step episodes every step is a time-out bootstrapped with V(final_obs) and the next state is a fresh
+    reset, so loss = -(1 / (H N)) sum_t sum_i [r(p_i, a_i) + gamma V(p'_i)] with
+    dloss/da_i = -(1 / (H N)) [-2 * 0.2 p'_i - 0.02 a_i + gamma * 0.2 w].
+    """
+    gamma, n = 0.9, 3
+    env = toy_envs.PointMassVecEnv(num_envs=n, max_episode_steps=episode_steps)
+    torch.manual_seed(0)
+    actor, critic = GaussianActor(2, 2, hidden_sizes=()), Critic(2, hidden_sizes=())
+    with torch.no_grad():
+        actor.mean_net[0].weight.copy_(torch.tensor([[-0.5, 0.1], [0.2, -0.4]]))
+        actor.mean_net[0].bias.copy_(torch.tensor([0.05, -0.1]))
+        critic.net[0].weight.copy_(torch.tensor([[0.3, -0.7]]))
+    normalizer = ObsNormalizer(2, enabled=False)
+
+    def loss_and_states():
+        obs = env.diff_reset(seed=0)
+        roll = shac_rollout(env, actor, normalizer, critic, obs, horizon, gamma)
+        return roll["actor_loss"], roll
+
+    loss, roll = loss_and_states()
+    actor.zero_grad()
+    loss.backward()
+    w = critic.net[0].weight.detach()[0].double()
+    grad_w, grad_b = torch.zeros(2, 2, dtype=torch.float64), torch.zeros(2, dtype=torch.float64)
+    env.diff_reset(seed=0)
+    p = env.pos.double()
+    W, b = actor.mean_net[0].weight.detach().double(), actor.mean_net[0].bias.detach().double()
+    for _ in range(horizon):  # replay the same resets by hand (the generator is shared)
+        a = p @ W.T + b
+        assert a.abs().max() < 1  # no clipping
+        p_next = p + 0.2 * a
+        dl_da = -(-2 * 0.2 * p_next - 0.02 * a + gamma * 0.2 * w) / (horizon * n)
+        grad_b += dl_da.sum(0)
+        grad_w += dl_da.T @ p
+        p = env._initial(n).double() if episode_steps == 1 else p_next
+    torch.testing.assert_close(actor.mean_net[0].bias.grad.double(), grad_b, rtol=1e-4, atol=1e-6)
+    torch.testing.assert_close(actor.mean_net[0].weight.grad.double(), grad_w, rtol=1e-4, atol=1e-6)
+
+    eps = 1e-2  # the loss is quadratic in b: central differences are exact up to float32 rounding
+    for k in range(2):
+        with torch.no_grad():
+            actor.mean_net[0].bias[k] += eps
+            up = loss_and_states()[0].item()
+            actor.mean_net[0].bias[k] -= 2 * eps
+            down = loss_and_states()[0].item()
+            actor.mean_net[0].bias[k] += eps
+        assert (up - down) / (2 * eps) == pytest.approx(grad_b[k].item(), rel=1e-3, abs=1e-5)
+
+
+def test_lambda_returns_limits():
+    r = torch.tensor([[1.0], [2.0], [3.0]])
+    nv = torch.tensor([[10.0], [20.0], [30.0]])
+    term = torch.zeros(3, 1, dtype=torch.bool)
+    done = torch.tensor([[False], [True], [False]])  # time-out after step 1
+    g = 0.5
+    td0 = lambda_returns(r, nv, term, done, g, 0.0)
+    torch.testing.assert_close(td0, r + g * nv)
+    mc = lambda_returns(r, nv, term, done, g, 1.0)
+    torch.testing.assert_close(mc, torch.tensor([[1 + g * (2 + g * 20)], [2 + g * 20], [3 + g * 30]]))
+    terminated = lambda_returns(r, nv, done, done, g, 1.0)  # same step as a termination: no bootstrap
+    torch.testing.assert_close(terminated[:2], torch.tensor([[1 + g * 2], [2.0]]))
+
+
+def test_hybrid_hands_over_actor_critic_and_normalizer():
+    env = gym.make_vec(toy_envs.POINT_MASS_ID, num_envs=16)
+    shac_cfg = SHACConfig(num_envs=16, horizon=16, critic_iterations=4, actor_lr=5e-3, seed=0)
+    ppo_cfg = PPOConfig(num_envs=16, num_steps=16, num_env_steps=16 * 16 * 6, num_mini_batch=2, seed=0)
+    hybrid = Hybrid(env, shac_cfg, ppo_cfg, HybridConfig(pretrain_steps=16 * 16 * 4, handover_log_std=-0.5))
+    hybrid.shac.learn()
+    shac = hybrid.shac
+    final = evaluate_policy(env, shac.actor, shac.obs_normalizer, 16, deterministic=True, seed=7)
+    mean_net = {k: v.clone() for k, v in shac.actor.mean_net.state_dict().items()}
+    hybrid.handover()
+    ppo = hybrid.ppo
+    assert ppo.actor is shac.actor and ppo.critic is shac.critic and ppo.obs_normalizer is shac.obs_normalizer
+    assert all(torch.equal(v, ppo.actor.mean_net.state_dict()[k]) for k, v in mean_net.items())
+    torch.testing.assert_close(ppo.actor.log_std.detach(), torch.full((2,), -0.5))
+    assert not bool(ppo.reward_normalizer.enabled)  # critic was trained on raw returns
+    initial = evaluate_policy(env, ppo.actor, ppo.obs_normalizer, 16, deterministic=True, seed=7)
+    assert initial["returns"] == final["returns"]
+    assert (ppo.global_step, ppo.iteration) == (shac.global_step, shac.iteration) == (16 * 16 * 4, 4)
+    hybrid.learn()
+    assert hybrid.global_step == 16 * 16 * 6 and hybrid.iteration == 6
+    assert np.isfinite(evaluate_policy(env, hybrid.actor, hybrid.obs_normalizer, 4)["return_mean"])
