@@ -329,7 +329,8 @@ def _shade(p, n, albedo, params: ti.template(), boxes: ti.template()):
         elif params[_P_HAS_BAR] > 0.5 and _hit_bar(q, light, _rd(params, _P_BAR_Z)) < _INF:
             lam = 0.0
     dr, dg, db = lam, lam, lam
-    if lam > 0.0 and params[_P_HAS_WATER] > 0.5 and p.z < params[_P_LEVEL] and ti.max(ti.abs(p.x), ti.abs(p.y)) <= POOL_HALF:
+    in_pool = ti.max(ti.abs(p.x), ti.abs(p.y)) <= POOL_HALF
+    if lam > 0.0 and params[_P_HAS_WATER] > 0.5 and p.z < params[_P_LEVEL] and in_pool:
         dim = _transmittance(0.5 * (_rd(params, _P_LEVEL) - p.z) / light.z) * lam
         dr, dg, db = dim[0], dim[1], dim[2]
     return albedo * (0.375 + 0.075 * n.z + 0.6 * _vec3(dr, dg, db))
@@ -364,13 +365,6 @@ def _gap(o, d, t, params: ti.template(), eta: ti.template()):
 
 
 @ti.func
-def _surface_normal(p, params: ti.template(), eta: ti.template()):
-    """Upward unit normal of the water surface above (p.x, p.y) from the height-field gradient."""
-    e, gx, gy = _bilinear(p.x, p.y, params, eta)
-    return _vec3(-gx, -gy, 1.0).normalized()
-
-
-@ti.func
 def _slab(o, d, lo, hi):
     """Ray parameter interval inside the axis-aligned box [lo, hi] (empty if t0 > t1)."""
     t0 = -_INF
@@ -385,12 +379,13 @@ def _slab(o, d, lo, hi):
 
 
 @ti.func
-def _find_crossing(o, d, t0, t1, params: ti.template(), eta: ti.template()):
-    """First t in [t0, t1] where the ray crosses the water surface, or -1.
+def _find_crossing(o, d, t0, t1, f0, params: ti.template(), eta: ti.template()):
+    """First t in [t0, t1] where the ray crosses the water surface, or -1, and the surface gradient there.
 
-    Flat water: the plane. Waves: march in steps of one grid cell, then one regula-falsi refinement.
+    f0 is _gap at t0. Flat water: the plane. Waves: march in steps of one grid cell, then one regula-falsi
+    refinement, whose sample gives the gradient.
     """
-    t_hit = -1.0
+    t_hit, gx, gy = -1.0, 0.0, 0.0
     if params[_P_ZHI] <= params[_P_ZLO]:
         t = (_rd(params, _P_LEVEL) - o.z) / _safe(d.z)
         if t0 <= t <= t1:
@@ -399,7 +394,7 @@ def _find_crossing(o, d, t0, t1, params: ti.template(), eta: ti.template()):
         step = 2.0 * POOL_HALF / ti.max(_rd(params, _P_NX), _rd(params, _P_NY))
         n = ti.min(ti.max(ti.cast(ti.ceil((t1 - t0) / step), ti.i32), 1), 256)
         dt = (t1 - t0) / n
-        fa = _gap(o, d, t0, params, eta)
+        fa = f0
         k = 0
         while k < n and t_hit < 0.0:
             a = t0 + k * dt
@@ -407,15 +402,16 @@ def _find_crossing(o, d, t0, t1, params: ti.template(), eta: ti.template()):
             fb = _gap(o, d, b, params, eta)
             if (fb < 0.0) != (fa < 0.0):
                 m = a - fa * (b - a) / (fb - fa)
-                fm = _gap(o, d, m, params, eta)
+                e, gx_m, gy_m = _bilinear(o.x + m * d.x, o.y + m * d.y, params, eta)
+                fm = o.z + m * d.z - _rd(params, _P_LEVEL) - e
                 if (fm < 0.0) == (fa < 0.0):
                     a, fa = m, fm
                 else:
                     b, fb = m, fm
-                t_hit = a - fa * (b - a) / (fb - fa)
+                t_hit, gx, gy = a - fa * (b - a) / (fb - fa), gx_m, gy_m
             fa = fb
             k += 1
-    return t_hit
+    return t_hit, gx, gy
 
 
 @ti.func
@@ -447,14 +443,15 @@ def _water_ray(rays: ti.template(), i, j, o, d, params: ti.template(), boxes: ti
     trace continues refracted, mixed (fresnel) with the sky reflection from above or the water colour from
     below; a ray that stays in the water is attenuated over its path in it.
     """
-    t_w, ta, tb = -1.0, 0.0, 0.0
+    t_w, ta, tb, gx, gy = -1.0, 0.0, 0.0, 0.0, 0.0
     under = False
     if params[_P_HAS_WATER] > 0.5:
         z_hi = _rd(params, _P_ZHI) + 1e-3
         ta, tb = _slab(o, d, _vec3(-POOL_HALF, -POOL_HALF, -1e-3), _vec3(POOL_HALF, POOL_HALF, z_hi))
         ta = ti.max(ta, 0.0)
         if ta < tb:
-            under = _gap(o, d, ta, params, eta) < 0.0
+            f_ta = _gap(o, d, ta, params, eta)
+            under = f_ta < 0.0
             sa, sb = ta, tb  # clip to the band of heights the surface can take
             if ti.abs(d.z) > 1e-9:
                 t_lo = (_rd(params, _P_ZLO) - 1e-3 - o.z) / d.z
@@ -462,7 +459,10 @@ def _water_ray(rays: ti.template(), i, j, o, d, params: ti.template(), boxes: ti
                 sa = ti.max(sa, ti.min(t_lo, t_hi))
                 sb = ti.min(sb, ti.max(t_lo, t_hi))
             if sa < sb:
-                t_w = _find_crossing(o, d, sa, sb, params, eta)
+                f_sa = f_ta
+                if sa > ta:
+                    f_sa = _gap(o, d, sa, params, eta)
+                t_w, gx, gy = _find_crossing(o, d, sa, sb, f_sa, params, eta)
     ox, oy, oz, dx, dy, dz = o[0], o[1], o[2], d[0], d[1], d[2]
     t_max, fres, mr, mg, mb = _INF, 0.0, 0.0, 0.0, 0.0
     dist_cap, dist_off = 0.0, 0.0
@@ -474,7 +474,7 @@ def _water_ray(rays: ti.template(), i, j, o, d, params: ti.template(), boxes: ti
             t_max = t_w  # a box or the bar hides the water surface
         else:
             pw = o + t_w * d
-            nw = _surface_normal(pw, params, eta)
+            nw = _vec3(-gx, -gy, 1.0).normalized()
             cosi = ti.min(ti.abs(d.dot(nw)), 1.0)
             ox, oy, oz = pw[0], pw[1], pw[2]
             if not under:  # from above: sky reflection + refracted view into the water
