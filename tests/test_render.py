@@ -167,6 +167,10 @@ def test_scene_and_camera_validation():
     with pytest.raises(ValueError):
         Camera.follow((0, 0, 2), mode="top")
     with pytest.raises(ValueError):
+        Camera.follow((0, 0, 2), distance=0.0)
+    with pytest.raises(ValueError):
+        Camera(eye=(1, 1, 1), target=(1, 1, 1)).basis()
+    with pytest.raises(ValueError):
         Renderer(0, 10)
 
 

@@ -57,7 +57,8 @@ class Scene:
     centers (B,3) m, rotations (B,3,3) with columns = box axes in world, half_extents (B,3) m,
     colors (B,3) in [0,1] or None for ``DEFAULT_PALETTE``; eta (nx,ny) m surface displacement at the cell
     centres of a regular grid over [-4,4]^2 (index [i,j] = x_i, y_j; bilinear, clamped at the border) or
-    None for flat water; water_level m (None = no water); bar_height m of the high bar (None = no bar).
+    None for flat water; water_level m (None = no water); bar_height m of the high bar, a cylinder of
+    radius 0.02 m along y through x = 0 from wall to wall (None = no bar).
     """
 
     centers: np.ndarray
@@ -111,6 +112,8 @@ class Camera:
         about z by 2 pi t / ORBIT_PERIOD (t in s; at t=0 it equals "side").
         """
         target = np.asarray(target_point, dtype=np.float64).reshape(3)
+        if distance <= 0:
+            raise ValueError(f"distance must be positive, got {distance}")
         if mode == "side":
             azimuth = 0.0
         elif mode == "front":

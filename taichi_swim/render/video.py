@@ -5,7 +5,7 @@ recording never holds more than one frame in memory. H.264 with yuv420p needs ev
 whose height or width is not a multiple of ``macro_block_size`` (default 2) are padded at the bottom and
 right by repeating the edge pixels (never resized); a decoded even-sized video has exactly the input size.
 Pass ``macro_block_size=16`` for players that want 16-pixel blocks. GIFs are written with a palette per
-frame and are never padded.
+frame and are never padded; GIF frame delays are whole centiseconds, so 48 fps plays at 50 fps.
 """
 from collections.abc import Iterable
 from pathlib import Path
