@@ -258,55 +258,149 @@ class SwimVectorEnv(VectorEnv):
 
     # ------------------------------------------------------------------ observation and reward
     def _observe(self):
-        """Observation (N, obs_dim) float64 and the named quantities the reward uses."""
+        """Observation (N, obs_dim) float64 and the named quantities the reward uses (numpy)."""
         self.sim.kinematics(0)
-        q, qd = self.sim.get_q(0), self.sim.get_qd(0)
         pw, Rw = self.sim.body_poses()
-        surface = self.water_surface_at(pw[:, :, 0], pw[:, :, 1])
-        geom_frac = self._submerged_fractions(pw, Rw)
-        parts = task_quantities(torch.from_numpy(q), torch.from_numpy(qd), torch.from_numpy(pw),
-                                torch.from_numpy(Rw), torch.from_numpy(surface), self.effector_bodies)
+        eta = torch.from_numpy(self.water.eta_numpy(0)) if self.water.has_grid else None
+        obs, parts = self.observe_torch(torch.from_numpy(self.sim.get_q(0)), torch.from_numpy(self.sim.get_qd(0)),
+                                        torch.from_numpy(pw), torch.from_numpy(Rw), eta,
+                                        torch.from_numpy(self.targets))
+        return obs.numpy(), {k: v.numpy() for k, v in parts.items()}
+
+    def observe_torch(self, q, qd, pw, Rw, eta, targets):
+        """Observation (N, obs_dim) and task quantities from state tensors (differentiable in torch).
+
+        q (N, nq), qd (N, nv), pw (N, nb, 3), Rw (N, nb, 3, 3), eta (N, R, R) or None, targets (N, nj)."""
+        m = self.model.spec
+        dtype = q.dtype
+        gb = torch.as_tensor(m.geom_body)
+        centres = pw[:, gb] + torch.einsum("nbij,bj->nbi", Rw[:, gb], torch.as_tensor(m.geom_pos, dtype=dtype))
+        rot = torch.einsum("nbij,bjk->nbik", Rw[:, gb], torch.as_tensor(m.geom_rot, dtype=dtype))
+        reach = torch.einsum("nbij,bj->nbi", rot.abs(), torch.as_tensor(m.geom_half, dtype=dtype))[..., 2]
+        geom_surface = self.surface_torch(eta, centres[..., 0], centres[..., 1])
+        low, high = centres[..., 2] - reach, centres[..., 2] + reach
+        geom_frac = ((geom_surface - low) / (high - low)).clamp(0.0, 1.0)
+        surface = self.surface_torch(eta, pw[:, :, 0], pw[:, :, 1])
+        parts = task_quantities(q, qd, pw, Rw, surface, self.effector_bodies)
         pieces = [parts["q"], parts["qd"] / 10.0, parts["torso_rel"][:, None], parts["axes"],
-                  parts["vel"] / 2.0, parts["omega"] / 5.0, 2.0 * parts["head_rel"][:, None],
-                  parts["effectors"]]
+                  parts["vel"] / 2.0, parts["omega"] / 5.0, 2.0 * parts["head_rel"][:, None], parts["effectors"]]
         if self.position_mode:
-            pieces.append(torch.from_numpy(self.targets))
-        pieces.append(torch.from_numpy(geom_frac))
-        obs = torch.cat(pieces, dim=1).numpy()
-        return obs, {k: v.numpy() for k, v in parts.items()}
+            pieces.append(targets.to(dtype))
+        pieces.append(geom_frac)
+        return torch.cat(pieces, dim=1), parts
+
+    def surface_torch(self, eta, x, y):
+        """Local surface height z [m] at world points x, y (N, k); eta (N, R, R) or None (flat)."""
+        depth = self.water.config.depth
+        if eta is None:
+            return torch.full_like(x, depth)
+        return depth + bilinear(eta, x, y, self.water.config.extent)
 
     def _reward(self, parts, actions):
+        reward, terms = self.reward_torch({k: torch.from_numpy(np.asarray(v)) for k, v in parts.items()},
+                                          torch.from_numpy(self.targets), torch.from_numpy(actions))
+        return reward.numpy(), {k: v.numpy() for k, v in terms.items()}
+
+    def reward_torch(self, parts, targets, actions):
+        """Reward (N,) and weighted terms from task quantities (torch; differentiable where smooth)."""
         if self.position_mode:
             predicted = parts["q"] + self.model.params.dt * parts["qd"]
-            kp = self.model.params.kp_per_max_torque * self.max_torque
-            raw = kp * (self.targets - predicted) - self.model.params.kd_per_kp * kp * parts["qd"]
-            torque_ratio = np.tanh(raw / self.max_torque)
+            max_torque = torch.as_tensor(self.max_torque, dtype=parts["q"].dtype)
+            kp = self.model.params.kp_per_max_torque * max_torque
+            raw = kp * (targets - predicted) - self.model.params.kd_per_kp * kp * parts["qd"]
+            torque_ratio = torch.tanh(raw / max_torque)
         else:
             torque_ratio = actions
-        terms_raw = reward_terms(parts, torque_ratio, self.lower, self.upper)
-        terms = {name: self.weights[name] * terms_raw[name] for name in REWARD_TERMS}
-        reward = np.zeros(self.num_envs)
+        raw_terms = reward_terms(parts, torque_ratio, torch.as_tensor(self.lower), torch.as_tensor(self.upper))
+        terms = {name: self.weights[name] * raw_terms[name] for name in REWARD_TERMS}
+        reward = torch.zeros_like(parts["head_rel"])
         for name in REWARD_TERMS:
             reward = reward + terms[name]
         return reward, terms
 
-    def water_surface_at(self, x, y):
-        """Local surface height z [m] at world points x, y of shape (N, k) (bilinear on the grid)."""
-        depth = self.water.config.depth
-        if not self.water.has_grid:
-            return np.full_like(x, depth)
-        eta = self.water.eta_numpy(0)
-        return depth + bilinear(eta, x, y, self.water.config.extent)
+    # ------------------------------------------------------------------ differentiable mode
+    def _diff_setup(self):
+        if getattr(self, "_stepper", None) is None:
+            from ..kernels.autodiff import DiffStepper
+            sim = self.sim
+            self._diff_sim = pool.acquire(self.spec, sim.model.params, self.num_envs, sim.T,
+                                          sim.fluid.config if sim.fluid is not None else None,
+                                          requires_grad=True, owner=self)
+            self._stepper = DiffStepper(self._diff_sim)
+            self._dparams = (torch.tensor(1.0, dtype=self._stepper.dtype),
+                             torch.as_tensor(self.max_torque, dtype=self._stepper.dtype))
 
-    def _submerged_fractions(self, pw, Rw):
-        """(N, ng) submerged fraction of each box, between its lowest and highest corner (assignment rule)."""
-        m = self.model.spec
-        centres = pw[:, m.geom_body] + np.einsum("nbij,bj->nbi", Rw[:, m.geom_body], m.geom_pos)
-        rot = np.einsum("nbij,bjk->nbik", Rw[:, m.geom_body], m.geom_rot)
-        reach = np.einsum("nbij,bj->nbi", np.abs(rot), m.geom_half)[..., 2]
-        surface = self.water_surface_at(centres[..., 0], centres[..., 1])
-        low, high = centres[..., 2] - reach, centres[..., 2] + reach
-        return np.clip((surface - low) / (high - low), 0.0, 1.0)
+    def _start_state_torch(self, envs):
+        """Fresh start states (reset noise) of the listed envs as torch tensors, plus their observation."""
+        self._reset_envs(envs)
+        q, qd = torch.from_numpy(self.sim.get_q(0)), torch.from_numpy(self.sim.get_qd(0))
+        state = [q, qd]
+        if self.water.has_grid:
+            w = self.water
+            state += [torch.from_numpy(f.to_numpy()[0]) for f in (w.eta, w.u, w.v, w.disp_in)]
+        obs, _ = self._observe()
+        return state, torch.from_numpy(obs)
+
+    def diff_reset(self, seed: int | None = None) -> torch.Tensor:
+        """Start a differentiable rollout: all envs at the start pose; returns obs (N, obs_dim) float32."""
+        self._diff_setup()
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        state, obs = self._start_state_torch(np.arange(self.num_envs))
+        self._dstate = state
+        self._dtargets = torch.zeros(self.num_envs, self.nj, dtype=self._stepper.dtype)
+        return obs.float()
+
+    def detach(self) -> None:
+        """Cut the gradient tape at the current differentiable state (truncation between windows)."""
+        self._dstate = [x.detach() for x in self._dstate]
+        self._dtargets = self._dtargets.detach()
+
+    def diff_step(self, actions: torch.Tensor):
+        """Differentiable control step: actions (N, nj) torch -> (obs, reward, terminated, truncated, info).
+
+        obs (N, obs_dim) and reward (N,) carry autograd graphs back to the actions and earlier states.
+        Finished envs are reset (their graph is cut) and ``info["final_obs"]`` holds their last observation.
+        """
+        if getattr(self, "_dstate", None) is None:
+            raise RuntimeError("call diff_reset() before diff_step()")
+        dtype = self._stepper.dtype
+        a = actions.to(dtype).reshape(self.num_envs, self.nj)
+        if not torch.isfinite(a).all():
+            raise ValueError("actions contain NaN or inf")
+        a = a.clamp(-1.0, 1.0)
+        lower, upper = torch.as_tensor(self.lower, dtype=dtype), torch.as_tensor(self.upper, dtype=dtype)
+        if self.position_mode:
+            targets = torch.minimum(torch.maximum(self._dtargets + self.config.action_scale * a, lower), upper)
+            tau = torch.zeros_like(a)
+        else:
+            targets = torch.zeros_like(a)
+            tau = a * torch.as_tensor(self.max_torque, dtype=dtype)
+        from ..kernels.autodiff import control_step
+        state, pw, Rw = control_step(self._stepper, self._dstate, tau, targets, *self._dparams)
+        eta = state[2] if self.water.has_grid else None
+        obs, parts = self.observe_torch(state[0], state[1], pw, Rw, eta, targets)
+        reward, terms = self.reward_torch(parts, targets, a)
+        self.elapsed += 1
+        blown = ~torch.isfinite(state[1]).all(dim=1) | (state[1].abs() > self.config.blowup_velocity).any(dim=1)
+        truncated = torch.from_numpy(self.elapsed >= self.config.episode_length)
+        terminated = blown
+        reward = torch.where(blown, torch.zeros_like(reward), reward)
+        info = {f"reward_{k}": v.detach() for k, v in terms.items()}
+        info["head_above_water"] = (parts["head_rel"] > 0).detach()
+        info["forward_velocity"] = parts["vel"][:, 0].detach()
+        done = terminated | truncated
+        self._dstate, self._dtargets = list(state), targets
+        if done.any():
+            info["final_obs"] = obs
+            envs = np.nonzero(done.numpy())[0]
+            fresh, fresh_obs = self._start_state_torch(envs)
+            mask = done
+            self._dstate = [torch.where(mask.view(-1, *([1] * (x.dim() - 1))), f.to(x.dtype), x)
+                            for x, f in zip(self._dstate, fresh)]
+            self._dtargets = torch.where(mask[:, None], torch.zeros_like(targets), targets)
+            obs = torch.where(mask[:, None], fresh_obs.to(obs.dtype), obs)
+        return obs.float(), reward.float(), terminated, truncated, info
 
     # ------------------------------------------------------------------ rendering
     def render(self):
@@ -340,16 +434,16 @@ class SwimVectorEnv(VectorEnv):
         pool.release(self.sim)
 
 
-def bilinear(grid: np.ndarray, x: np.ndarray, y: np.ndarray, extent: float) -> np.ndarray:
+def bilinear(grid: torch.Tensor, x: torch.Tensor, y: torch.Tensor, extent: float) -> torch.Tensor:
     """Sample per-env cell-centred grids (N, R, R) at points x, y (N, k) [m]; clamped at the walls."""
     n, res = grid.shape[0], grid.shape[1]
     dx = extent / res
-    fx = np.clip((x + extent / 2) / dx - 0.5, 0, res - 1 - 1e-9)
-    fy = np.clip((y + extent / 2) / dx - 0.5, 0, res - 1 - 1e-9)
-    i, j = np.floor(fx).astype(int), np.floor(fy).astype(int)
-    i1, j1 = np.minimum(i + 1, res - 1), np.minimum(j + 1, res - 1)
+    fx = ((x + extent / 2) / dx - 0.5).clamp(0, res - 1 - 1e-9)
+    fy = ((y + extent / 2) / dx - 0.5).clamp(0, res - 1 - 1e-9)
+    i, j = fx.detach().floor().long(), fy.detach().floor().long()
+    i1, j1 = (i + 1).clamp(max=res - 1), (j + 1).clamp(max=res - 1)
     ax, ay = fx - i, fy - j
-    e = np.arange(n)[:, None]
+    e = torch.arange(n)[:, None]
     return ((1 - ax) * (1 - ay) * grid[e, i, j] + ax * (1 - ay) * grid[e, i1, j] + (1 - ax) * ay * grid[e, i, j1]
             + ax * ay * grid[e, i1, j1])
 
@@ -372,20 +466,20 @@ def task_quantities(q, qd, pw, Rw, surface, effector_bodies):
 
 
 def reward_terms(parts, torque_ratio, lower, upper):
-    """Unweighted reward terms, each in [-1, 1] (numpy arrays (N,))."""
+    """Unweighted reward terms (torch (N,)), each in [-1, 1]."""
     head_rel = parts["head_rel"]
     q = parts["q"]
     span = upper - lower
     near_limit = ((q - lower) < 0.05 * span) | ((upper - q) < 0.05 * span)
     return {
-        "head_above_water": 1.0 / (1.0 + np.exp(-np.clip(head_rel / 0.02, -50, 50))),
-        "surface_distance": -np.clip(-head_rel, 0.0, 1.0),
+        "head_above_water": torch.sigmoid((head_rel / 0.02).clamp(-50, 50)),
+        "surface_distance": -(-head_rel).clamp(0.0, 1.0),
         "upright": parts["up"],
-        "forward_velocity": np.clip(parts["vel"][:, 0], -1.0, 1.0),
-        "joint_velocity": -np.clip(np.mean((parts["qd"] / 10.0) ** 2, axis=1), 0.0, 1.0),
-        "joint_limit": -np.mean(near_limit, axis=1),
-        "torque": -np.mean(np.asarray(torque_ratio) ** 2, axis=1),
-        "alive": np.ones_like(head_rel),
+        "forward_velocity": parts["vel"][:, 0].clamp(-1.0, 1.0),
+        "joint_velocity": -((parts["qd"] / 10.0) ** 2).mean(dim=1).clamp(0.0, 1.0),
+        "joint_limit": -near_limit.to(q.dtype).mean(dim=1),
+        "torque": -(torque_ratio.to(q.dtype) ** 2).mean(dim=1),
+        "alive": torch.ones_like(head_rel),
     }
 
 

@@ -1,0 +1,162 @@
+"""Reverse-mode gradients of control steps through body, contacts and water, bridged to torch.
+
+A control step maps (state, control, parameters) to the next state through ``steps`` simulation steps.
+``ControlStep`` is a ``torch.autograd.Function`` around it: forward runs the fast kernels and keeps only its
+inputs (the state at the control-step boundary: checkpointing, memory O(H · state)); backward restores them,
+recomputes the control step through the differentiable kernels (one kernel per stage and tree level) and runs
+Taichi's adjoint kernels in reverse. Chaining ``ControlStep`` over H steps is a differentiable rollout;
+torch's autograd takes care of the time axis across control steps.
+
+Known non-differentiable points (the gradient is that of one side): a joint entering its limit, the floor
+contact's normal force reaching zero at separation, a self-collision sphere pair starting to touch, and the
+clamps of the submerged fractions when a box fully enters or leaves the water (smoothed over 1 mm).
+"""
+from __future__ import annotations
+
+import numpy as np
+import taichi as ti
+import torch
+
+from .dynamics import Simulator
+
+
+def _water_fields(sim: Simulator):
+    w = sim.fluid
+    if w is None or not w.has_grid:
+        return []
+    return [w.eta, w.u, w.v, w.disp_in]
+
+
+class DiffStepper:
+    """Differentiable control steps of one ``Simulator`` built with ``requires_grad=True``.
+
+    State tensors: q (N, nq), qd (N, nv) and, with a water grid, eta (N, R, R), u (N, R+1, R), v (N, R, R+1),
+    disp_in (N, R, R). Control: tau (N, nj) [N·m], target (N, nj) [rad]. Parameters: mass_scale () and
+    max_torque (nj,) [N·m].
+    """
+
+    def __init__(self, sim: Simulator):
+        if not sim.requires_grad:
+            raise ValueError("DiffStepper needs a Simulator built with requires_grad=True")
+        self.sim = sim
+        self.steps = sim.T - 1
+        self.water_fields = _water_fields(sim)
+        self.water_substeps = sim.fluid.S if self.water_fields else 1
+        self.dtype = torch.float64 if sim.q.dtype == ti.f64 else torch.float32
+
+    # ------------------------------------------------------------------ host <-> fields
+    def _set_slot(self, field, k, value: torch.Tensor):
+        arr = field.to_numpy()
+        arr[k] = value.detach().cpu().numpy()
+        field.from_numpy(arr)
+
+    def _get_slot(self, field, k) -> torch.Tensor:
+        return torch.from_numpy(field.to_numpy()[k])
+
+    def load(self, state, control, params) -> None:
+        """Write state tensors into slot 0, the control and the parameters into the fields."""
+        sim = self.sim
+        q, qd, *water = state
+        self._set_slot(sim.q, 0, q)
+        self._set_slot(sim.qd, 0, qd)
+        for f, x in zip(self.water_fields, water):
+            self._set_slot(f, 0, x)
+        tau, target = control
+        sim.tau.from_numpy(tau.detach().cpu().numpy())
+        sim.target.from_numpy(target.detach().cpu().numpy())
+        mass_scale, max_torque = params
+        sim.model.mass_scale[None] = float(mass_scale)
+        mt = sim.model.max_torque.to_numpy()
+        mt[1:] = max_torque.detach().cpu().numpy()
+        sim.model.max_torque.from_numpy(mt)
+
+    def read_output(self):
+        """State of the last slot and the body poses there: (q, qd, *water, pw (N, nb, 3), Rw (N, nb, 3, 3))."""
+        sim, T = self.sim, self.steps
+        out = [self._get_slot(sim.q, T), self._get_slot(sim.qd, T)]
+        out += [self._get_slot(f, T * self.water_substeps) for f in self.water_fields]
+        for kernel, args in self._kinematics_launches(T):
+            kernel(*args)
+        out += [torch.from_numpy(sim.pw.to_numpy()), torch.from_numpy(sim.Rw.to_numpy())]
+        return out
+
+    def _kinematics_launches(self, t):
+        m = self.sim.model
+        return [(self.sim.k_kin_root, (t,))] + [(self.sim.k_kin_level, (t, d, len(m.levels[d])))
+                                                  for d in range(1, m.num_levels)]
+
+    def forward(self, state, control, params):
+        """Run one control step (fast kernels); returns the output tensors (see ``read_output``)."""
+        self.load(state, control, params)
+        self.sim.steps(0, self.steps)
+        return self.read_output()
+
+    def backward(self, state, control, params, grads):
+        """Vector-Jacobian product of one control step. ``grads`` match ``read_output``'s tensors (None = 0).
+        Returns gradients of (state..., tau, target, mass_scale, max_torque)."""
+        sim, T = self.sim, self.steps
+        self.load(state, control, params)
+        sim.steps(0, T)                          # refill every slot of the window (fast kernels)
+        self._zero_all_grads()
+        nstate = 2 + len(self.water_fields)
+        g_state, g_pw, g_Rw = grads[:nstate], grads[nstate], grads[nstate + 1]
+        fields = [sim.q, sim.qd] + self.water_fields
+        slots = [T, T] + [T * self.water_substeps] * len(self.water_fields)
+        for f, k, g in zip(fields, slots, g_state):
+            if g is not None:
+                grad = f.grad.to_numpy()
+                grad[k] = g.detach().cpu().numpy()
+                f.grad.from_numpy(grad)
+        launches = self._kinematics_launches(T)
+        for kernel, args in launches:
+            kernel(*args)
+        sim._zero_intermediate_grads()
+        if g_pw is not None:
+            sim.pw.grad.from_numpy(g_pw.detach().cpu().numpy())
+        if g_Rw is not None:
+            sim.Rw.grad.from_numpy(g_Rw.detach().cpu().numpy())
+        for kernel, args in reversed(launches):
+            kernel.grad(*args)
+        for t in range(T - 1, -1, -1):
+            sim.backward_step(t)
+        out = [self._get_slot(f.grad, 0) for f in fields]
+        out += [torch.from_numpy(sim.tau.grad.to_numpy()), torch.from_numpy(sim.target.grad.to_numpy())]
+        out += [torch.tensor(sim.model.mass_scale.grad[None]), torch.from_numpy(sim.model.max_torque.grad.to_numpy()[1:])]
+        return out
+
+    def _zero_all_grads(self):
+        sim = self.sim
+        for f in [sim.q, sim.qd, sim.tau, sim.target, sim.fluid_f, sim.fluid_t, sim.model.mass_scale,
+                  sim.model.max_torque, sim.model.mass, sim.model.inertia, sim.model.damping]:
+            f.grad.fill(0)
+        if sim.fluid is not None:
+            sim.fluid.zero_grads()
+
+
+class ControlStep(torch.autograd.Function):
+    """torch op: (stepper, q, qd, *water, tau, target, mass_scale, max_torque) -> (q', qd', *water', pw, Rw)."""
+
+    @staticmethod
+    def forward(ctx, stepper: DiffStepper, *inputs):
+        nstate = 2 + len(stepper.water_fields)
+        state, (tau, target, mass_scale, max_torque) = inputs[:nstate], inputs[nstate:]
+        ctx.stepper = stepper
+        ctx.nstate = nstate
+        ctx.save_for_backward(*inputs)
+        outputs = stepper.forward(state, (tau, target), (mass_scale, max_torque))
+        return tuple(o.to(stepper.dtype) for o in outputs)
+
+    @staticmethod
+    def backward(ctx, *grads):
+        inputs = ctx.saved_tensors
+        stepper, nstate = ctx.stepper, ctx.nstate
+        state, (tau, target, mass_scale, max_torque) = inputs[:nstate], inputs[nstate:]
+        g = stepper.backward(state, (tau, target), (mass_scale, max_torque), grads)
+        return (None, *[x.to(i.dtype).reshape(i.shape) for x, i in zip(g, inputs)])
+
+
+def control_step(stepper: DiffStepper, state, tau, target, mass_scale, max_torque):
+    """Differentiable control step: returns (new_state tuple, pw (N, nb, 3), Rw (N, nb, 3, 3))."""
+    out = ControlStep.apply(stepper, *state, tau, target, mass_scale, max_torque)
+    nstate = len(state)
+    return tuple(out[:nstate]), out[nstate], out[nstate + 1]
