@@ -95,16 +95,13 @@ class Simulator:
         self.fl_f[e, b] = ti.Vector.zero(float, 3)
         self.fl_t[e, b] = ti.Vector.zero(float, 3)
 
+    # Branch-free formulations below: Taichi 1.7 can return stale values for locals re-assigned inside
+    # branches (taichi-dev/taichi#8744), and its reverse mode is only reliable without them.
     @ti.func
     def _joint_subspace(self, b):
         m = self.model
-        sw = ti.Vector.zero(float, 3)
-        sv = ti.Vector.zero(float, 3)
-        if m.jtype[b] == REVOLUTE:
-            sw = m.jaxis[b]
-        else:
-            sv = m.jaxis[b]
-        return sw, sv
+        revolute = ti.cast(m.jtype[b] == REVOLUTE, float)
+        return m.jaxis[b] * revolute, m.jaxis[b] * (1.0 - revolute)
 
     @ti.func
     def _kin_body(self, t, e, b):
@@ -112,12 +109,9 @@ class Simulator:
         p = m.parent[b]
         angle = self.q[t, e, m.q_off + b - 1]
         rate = self.qd[t, e, m.v_off + b - 1]
-        Rj = m.jrot[b]
-        r = m.jpos[b]
-        if m.jtype[b] == REVOLUTE:
-            Rj = m.jrot[b] @ axis_angle(m.jaxis[b], angle)
-        else:
-            r = m.jpos[b] + m.jrot[b] @ m.jaxis[b] * angle
+        revolute = ti.cast(m.jtype[b] == REVOLUTE, float)
+        Rj = m.jrot[b] @ axis_angle(m.jaxis[b], angle * revolute)
+        r = m.jpos[b] + m.jrot[b] @ m.jaxis[b] * (angle * (1.0 - revolute))
         E = Rj.transpose()
         Rp = self.Rw[e, p]
         self.E[e, b] = E
@@ -227,8 +221,7 @@ class Simulator:
             kp = m.params.kp_per_max_torque * tmax
             kd = m.params.kd_per_kp * kp
             raw = self.tau[e, j] + kp * (self.target[e, j] - predicted) - kd * rate
-            x = raw / (tmax + 1e-9)
-            th = ti.tanh(x)
+            th = ti.tanh(raw / (tmax + 1e-9))
             tau += tmax * th
             arm += (1.0 - th * th) * (kp * dt * dt + kd * dt)
         else:
@@ -238,12 +231,10 @@ class Simulator:
             tau += ti.min(ti.max(self.tau[e, j], -limit), limit)
         kl = m.params.limit_stiffness_per_max_torque * m.max_torque[b]
         cl = m.params.limit_damping_per_max_torque * m.max_torque[b]
-        if m.has_upper[b] and angle > m.upper[b]:
-            tau -= kl * (predicted - m.upper[b]) + cl * rate
-            arm += kl * dt * dt + cl * dt
-        if m.has_lower[b] and angle < m.lower[b]:
-            tau -= kl * (predicted - m.lower[b]) + cl * rate
-            arm += kl * dt * dt + cl * dt
+        above = ti.cast(m.has_upper[b] * (angle > m.upper[b]), float)
+        below = ti.cast(m.has_lower[b] * (angle < m.lower[b]), float)
+        tau -= above * (kl * (predicted - m.upper[b]) + cl * rate) + below * (kl * (predicted - m.lower[b]) + cl * rate)
+        arm += (above + below) * (kl * dt * dt + cl * dt)
         return tau, arm
 
     @ti.func

@@ -99,10 +99,7 @@ def solve_spd6(A, B, C, ra, rl):
 def softplus(x, width):
     """Smooth max(x, 0) with transition ``width`` (same units as x)."""
     z = x / width
-    out = x
-    if z < 20.0:
-        out = width * ti.log(1.0 + ti.exp(z))
-    return out
+    return ti.select(z < 20.0, width * ti.log(1.0 + ti.exp(ti.min(z, 20.0))), x)
 
 
 @ti.func

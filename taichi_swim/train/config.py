@@ -48,6 +48,10 @@ class RunConfig:
     """directory for checkpoints, logs, TensorBoard events and the learning curve"""
     using_torque_ctrl: int | None = None
     """1: env kwarg control_mode='torque', 0: control_mode='position'; unset: the env's default"""
+    water: str | None = None
+    """env water model: grid (simulated free surface) or flat (the assignment's plane); unset: the env's default"""
+    env_options: str | None = None
+    """extra env constructor kwargs as JSON, e.g. '{"mass_scale": 1.05, "grid_resolution": 48}'"""
     eval_episodes: int = 10
     """episodes of the deterministic evaluation at the end (0 = skip)"""
     checkpoint_every: int = 10
@@ -72,6 +76,13 @@ class RunConfig:
                 "must be float32 or float64")
         require("using_torque_ctrl", self.using_torque_ctrl, self.using_torque_ctrl in (None, 0, 1), "must be 0 or 1")
         require("env_name", self.env_name, bool(self.env_name), "must not be empty")
+        require("water", self.water, self.water in (None, "grid", "flat"), "must be grid or flat")
+        if self.env_options:
+            try:
+                options = json.loads(self.env_options)
+            except json.JSONDecodeError as exc:
+                raise ConfigError(f"env_options: not valid JSON ({exc})") from None
+            require("env_options", self.env_options, isinstance(options, dict), "must be a JSON object")
         for name in ("eval_episodes", "checkpoint_every", "video_every"):
             require(name, getattr(self, name), getattr(self, name) >= 0, "must be >= 0")
         require("log_interval", self.log_interval, self.log_interval >= 1, "must be >= 1")
@@ -98,7 +109,12 @@ class Settings:
 
     @property
     def env_kwargs(self) -> dict:
-        return env_kwargs(self.run.using_torque_ctrl)
+        kwargs = env_kwargs(self.run.using_torque_ctrl)
+        if self.run.water is not None:
+            kwargs["water"] = self.run.water
+        if self.run.env_options:
+            kwargs.update(json.loads(self.run.env_options))
+        return kwargs
 
 
 def field_docs(cls) -> dict[str, str]:
