@@ -23,7 +23,7 @@ from taichi_swim.train.ppo import PPO, PPOConfig
 torch.set_num_threads(1)
 
 # 128 env steps per iteration in both phases: 8 envs x 16 steps (PPO rollout and SHAC window).
-TINY = ["--env-name", toy_envs.POINT_MASS_ID, "--num-processes", "8", "--num-steps", "16", "--horizon", "16",
+TINY = ["--algo", "hybrid", "--env-name", toy_envs.POINT_MASS_ID, "--num-processes", "8", "--num-steps", "16", "--horizon", "16",
         "--num-mini-batch", "2", "--ppo-epoch", "2", "--critic-iterations", "2", "--eval-episodes", "4",
         "--no-progress", "--no-tensorboard"]
 
@@ -96,7 +96,7 @@ def test_damaged_files_raise_and_good_checkpoint_survives(tmp_path, monkeypatch)
 
 def test_cli_defaults_write_all_outputs(tmp_path, capsys):
     out = tmp_path / "run"
-    # no --algo: the default hybrid (SHAC then PPO) on the differentiable toy env
+    # hybrid (SHAC then PPO) on the differentiable toy env
     assert main(TINY + ["--save-dir", str(out), "--num-env-steps", "512", "--pretrain-steps", "256",
                         "--checkpoint-every", "2", "--tensorboard"]) == 0
     for name in ("console_output.log", "progress.csv", "learning_curve.png", "final.pt", "latest.pt",

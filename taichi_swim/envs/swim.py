@@ -159,6 +159,7 @@ class SwimVectorEnv(VectorEnv):
         water = WaterConfig(mode=config.water, resolution=config.grid_resolution, damping=config.water_damping,
                             drag_coef=config.drag_coef, dt=params.dt, refresh_every=config.fluid_refresh)
         self.sim = pool.acquire(spec, params, self.num_envs, config.control_skip + 1, water, owner=self)
+        self._lease = self.sim._lease
         self.model, self.water = self.sim.model, self.sim.fluid
         self.nj = spec.num_dofs
         self.max_torque = spec.joint_max_torque[1:].astype(np.float64)
@@ -326,6 +327,7 @@ class SwimVectorEnv(VectorEnv):
             self._diff_sim = pool.acquire(self.spec, sim.model.params, self.num_envs, sim.T,
                                           sim.fluid.config if sim.fluid is not None else None,
                                           requires_grad=True, owner=self)
+            self._diff_lease = self._diff_sim._lease
             self._stepper = DiffStepper(self._diff_sim)
             self._dparams = (torch.tensor(1.0, dtype=self._stepper.dtype),
                              torch.as_tensor(self.max_torque, dtype=self._stepper.dtype))
@@ -431,7 +433,10 @@ class SwimVectorEnv(VectorEnv):
 
     def close(self, **kwargs):
         self._renderer = None
-        pool.release(self.sim)
+        pool.release(self.sim, self._lease)
+        if getattr(self, "_stepper", None) is not None:
+            pool.release(self._diff_sim, self._diff_lease)
+            self._stepper = None
 
 
 def bilinear(grid: torch.Tensor, x: torch.Tensor, y: torch.Tensor, extent: float) -> torch.Tensor:

@@ -44,14 +44,18 @@ def acquire(spec, params: SimParams, num_envs: int, time_len: int, water: WaterC
         fluid = None if water is None else WaterGrid(water, num_envs, time_len, requires_grad=requires_grad)
         sim = Simulator(model, num_envs, time_len=time_len, fluid=fluid, requires_grad=requires_grad)
     sim._pool_key = key
-    sim._in_use = True
+    sim._lease = object()
     if owner is not None:
-        weakref.finalize(owner, release, sim)
+        weakref.finalize(owner, release, sim, sim._lease)
     return sim
 
 
-def release(sim: Simulator) -> None:
-    """Return a simulator to the pool (idempotent)."""
-    if getattr(sim, "_in_use", False) and sim._pool_key[-1] == runtime.generation():
-        sim._in_use = False
+def release(sim: Simulator, lease=None) -> None:
+    """Return a simulator to the pool. Idempotent; with ``lease`` only if that lease is still the current one
+    (a finalizer of an old owner never frees a simulator handed out again since)."""
+    current = getattr(sim, "_lease", None)
+    if current is None or (lease is not None and lease is not current):
+        return
+    sim._lease = None
+    if sim._pool_key[-1] == runtime.generation():
         _free.setdefault(sim._pool_key, []).append(sim)

@@ -40,8 +40,9 @@ class ConfigError(ValueError):
 class RunConfig:
     """Run-level settings (what to train, where to write, how to log)."""
 
-    algo: str = "hybrid"
-    """training algorithm: ppo, grad (SHAC through the differentiable simulator) or hybrid (SHAC, then PPO)"""
+    algo: str = "ppo"
+    """training algorithm: ppo, grad (SHAC through the differentiable simulator) or hybrid (SHAC, then PPO);
+    grad/hybrid need the differentiable path, whose adjoint kernels Taichi 1.7 compiles very slowly (README)"""
     env_name: str = DEFAULT_ENV
     """gymnasium id of the task ('module:Id' imports module first)"""
     save_dir: str = "trained-models"
