@@ -1,0 +1,215 @@
+"""PPO against hybrid (SHAC pretraining, then PPO) on ``taichi_swim/HumanoidFloat-v0`` at equal wall-clock budgets.
+
+Each (seed, algo) run is a subprocess ``python -m taichi_swim.train --algo A --seed S ...``, one after the other.
+The budget clock is the CLI's own ``wall_time`` (it starts when the run opens ``progress.csv``, after env
+construction). When the budget is up the run gets SIGINT, then SIGTERM, then SIGKILL. A run that is still going
+``--minutes`` + 10 min after its launch is killed as a time-out. The step budget (``--num-env-steps``) is
+``3 x minutes x --est-fps``, so the wall clock ends the run. ``--checkpoint-every`` is sized from ``--est-fps``
+to give about 10 periodic checkpoints. After each run every ``ckpt_*.pt`` (and ``final.pt`` if the run ended by
+itself) is evaluated deterministically in this process with ``evaluate_policy``. The table has the env steps and
+wall time of each checkpoint (from ``progress.csv``), its mean return and the fraction of steps with the head
+above water. A hybrid run that fails, or writes no checkpoint, is reported as ``hybrid: not available (reason)``.
+
+    python benchmarks/bench_train.py [--quick] [--minutes 15] [--algos ppo,hybrid] [--seeds 1]
+                                     [--num-processes 64] [--water flat] [--out-dir /tmp/bench_train]
+"""
+import argparse
+import csv
+import math
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ENV = "taichi_swim/HumanoidFloat-v0"
+STARTUP_SLACK = 600.0  # s past the budget before a run counts as timed out
+GOAL_HEAD, GOAL_MINUTES, GOAL_SPEEDUP = 0.9, 15.0, 5.0
+
+
+def stop(proc: subprocess.Popen) -> None:
+    """SIGINT, then SIGTERM, then SIGKILL, with 30 s for each to take effect."""
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+        if proc.poll() is not None:
+            return
+        proc.send_signal(sig)
+        try:
+            proc.wait(30)
+        except subprocess.TimeoutExpired:
+            pass
+
+
+def last_line(path: Path) -> str:
+    """Last non-empty line of a log file (the exception of a traceback)."""
+    lines = [ln.strip() for ln in path.read_text(errors="replace").splitlines() if ln.strip()]
+    return lines[-1] if lines else "no output"
+
+
+def train(algo: str, seed: int, args, run_dir: Path) -> str:
+    """Run one training subprocess to its budget; returns what ended it."""
+    budget = args.minutes * 60
+    iter_steps = args.num_processes * 64  # the CLI's default --num-steps 64
+    steps = math.ceil(3 * budget * args.est_fps / iter_steps) * iter_steps
+    ckpt_every = max(1, round(budget * args.est_fps / iter_steps / 10))
+    cmd = [sys.executable, "-m", "taichi_swim.train", "--algo", algo, "--env-name", ENV, "--water", args.water,
+           "--num-processes", str(args.num_processes), "--num-env-steps", str(steps), "--seed", str(seed),
+           "--checkpoint-every", str(ckpt_every), "--eval-episodes", "0", "--save-dir", str(run_dir),
+           "--no-progress", "--no-tensorboard"]
+    if algo == "hybrid":
+        pretrain = min(200_000, steps // 3) if args.pretrain_steps is None else args.pretrain_steps
+        cmd += ["--pretrain-steps", str(pretrain)]
+    shutil.rmtree(run_dir, ignore_errors=True)
+    run_dir.mkdir(parents=True)
+    print(f"\n[{algo} seed {seed}] load average (1 min) {os.getloadavg()[0]:.1f}; {' '.join(cmd[1:])}", flush=True)
+    csv_path = run_dir / "progress.csv"
+    launch, started, ended = time.monotonic(), None, None
+    with open(run_dir / "stdout.log", "w") as out, open(run_dir / "stderr.log", "w") as err:
+        proc = subprocess.Popen(cmd, stdout=out, stderr=err, env=dict(os.environ, PYTHONUNBUFFERED="1"))
+        try:
+            while proc.poll() is None:
+                now = time.monotonic()
+                if started is None and csv_path.exists():
+                    started = now
+                if started is not None and now - started >= budget:
+                    ended = "the wall-clock budget"
+                elif now - launch >= budget + STARTUP_SLACK:
+                    ended = f"a time-out ({(budget + STARTUP_SLACK) / 60:g} min after launch)"
+                if ended:
+                    stop(proc)
+                    break
+                time.sleep(1.0)
+        finally:
+            stop(proc)
+    startup = None if started is None else started - launch
+    if ended is None and proc.returncode == 0:
+        ended = "itself (step budget reached before the wall-clock budget)"
+    elif ended is None:
+        ended = f"a crash (exit code {proc.returncode}: {last_line(run_dir / 'stderr.log')})"
+    else:
+        ended += f", last console line: {last_line(run_dir / 'stdout.log')}"
+    print(f"[{algo} seed {seed}] ended by {ended}; {time.monotonic() - launch:.0f} s after launch, startup "
+          f"{'-' if startup is None else f'{startup:.0f} s'} (launch -> progress.csv); logs in {run_dir}", flush=True)
+    return ended
+
+
+def evaluate_run(run_dir: Path, env, num_trajs: int, seed: int, budget: float) -> list[dict]:
+    """Deterministic evaluation of every periodic checkpoint (and ``final.pt``) of one run that was written within
+    ``budget`` seconds of the run's wall clock."""
+    from taichi_swim.evaluate import evaluate_policy, load_policy
+    from taichi_swim.train.checkpoint import load_checkpoint
+
+    wall = {}
+    if (run_dir / "progress.csv").exists():
+        with open(run_dir / "progress.csv", newline="") as f:
+            wall = {int(r["iteration"]): float(r["wall_time"]) for r in csv.DictReader(f)}
+    rows = []
+    for path in sorted(run_dir.glob("ckpt_*.pt")) + [p for p in [run_dir / "final.pt"] if p.exists()]:
+        payload = load_checkpoint(path)
+        if wall.get(payload["iteration"], 0.0) > budget or (
+                path.stem == "final" and rows and rows[-1]["iteration"] == payload["iteration"]):
+            continue
+        actor, normalizer, _ = load_policy(path)
+        result = evaluate_policy(env, actor, normalizer, num_trajs, deterministic=True, seed=seed + 10_000)
+        phase = payload["trainer"].get("phase")
+        rows.append(dict(checkpoint=path.stem + (f" [{phase}]" if phase else ""), iteration=payload["iteration"],
+                         steps=payload["global_step"], wall=wall.get(payload["iteration"], math.nan),
+                         ret=result["return_mean"], head=result.get("head_above_water", math.nan)))
+    return rows
+
+
+def first_reaching(rows: list[dict], score: float) -> dict | None:
+    """First checkpoint whose mean return is at least ``score``."""
+    return next((r for r in rows if r["ret"] >= score), None)
+
+
+def report_goals(seed: int, results: dict, failures: dict) -> None:
+    """Print the head-above-water and the 5x-fewer-steps goals for one seed."""
+    print(f"\nseed {seed}, goal: head above water >= {GOAL_HEAD:.0%} of the episode within {GOAL_MINUTES:.0f} min")
+    for algo, rows in results.items():
+        hit = next((r for r in rows if r["head"] >= GOAL_HEAD and r["wall"] <= GOAL_MINUTES * 60), None)
+        best = max(rows, key=lambda r: r["head"])
+        print(f"  {algo}: " + (f"yes, {hit['head']:.1%} at {hit['wall']:.0f} s ({hit['steps']} steps, "
+                               f"{hit['checkpoint']})" if hit else
+                               f"no, best {best['head']:.1%} at {best['wall']:.0f} s ({best['checkpoint']})"))
+    for algo, reason in failures.items():
+        print(f"  {algo}: not available ({reason})")
+    print(f"seed {seed}, goal: hybrid reaches PPO's final mean return with >= {GOAL_SPEEDUP:.0f}x fewer env steps")
+    if "ppo" not in results:
+        print("  not evaluated: " + (f"ppo: not available ({failures['ppo']})" if "ppo" in failures
+                                     else "ppo was not run"))
+        return
+    score = results["ppo"][-1]["ret"]
+    ppo_hit = first_reaching(results["ppo"], score)
+    print(f"  ppo final mean return {score:.3f}, first reached at {ppo_hit['steps']} steps ({ppo_hit['checkpoint']})")
+    if "hybrid" not in results:
+        print("  hybrid: " + (f"not available ({failures['hybrid']})" if "hybrid" in failures else "not run"))
+        return
+    hyb_hit = first_reaching(results["hybrid"], score)
+    if hyb_hit is None:
+        best = max(results["hybrid"], key=lambda r: r["ret"])
+        print(f"  hybrid: never reached it (best {best['ret']:.3f} at {best['steps']} steps) -> no")
+        return
+    ratio = ppo_hit["steps"] / hyb_hit["steps"]
+    print(f"  hybrid first reached it at {hyb_hit['steps']} steps ({hyb_hit['checkpoint']}): {ratio:.2f}x fewer "
+          f"-> {'yes' if ratio >= GOAL_SPEEDUP else 'no'}")
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--minutes", type=float, default=15.0, help="wall-clock training budget per run")
+    ap.add_argument("--algos", default="ppo,hybrid", help="comma-separated, from ppo, grad, hybrid")
+    ap.add_argument("--seeds", default="1", help="comma-separated seeds; every algo runs with each")
+    ap.add_argument("--num-processes", type=int, default=64, help="parallel envs of the training runs")
+    ap.add_argument("--water", choices=("flat", "grid"), default="flat")
+    ap.add_argument("--out-dir", default="/tmp/bench_train", help="runs go to <out-dir>/<algo>-seed<S>")
+    ap.add_argument("--eval-trajs", type=int, default=10, help="episodes per checkpoint evaluation")
+    ap.add_argument("--est-fps", type=float, default=1500.0,
+                    help="expected training env steps/s (PPO, 64 envs, flat water on 2 cores: 1000-2000 by load), sizes "
+                         "--num-env-steps and --checkpoint-every")
+    ap.add_argument("--pretrain-steps", type=int, default=None,
+                    help="hybrid SHAC steps (default: 200000, at most a third of the step budget)")
+    ap.add_argument("--quick", action="store_true", help="1-minute budget, 2 evaluation episodes")
+    args = ap.parse_args()
+    # A shell's background job ignores SIGINT and its children inherit that; the runs must stop on SIGINT.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    if args.quick:
+        args.minutes, args.eval_trajs = 1.0, 2
+    algos = args.algos.split(",")
+    seeds = [int(s) for s in args.seeds.split(",")]
+    print(f"{ENV}, water {args.water}, {args.num_processes} envs, {args.minutes:g} min per run, algos {algos}, "
+          f"seeds {seeds}, {args.eval_trajs} deterministic evaluation episodes per checkpoint; "
+          f"{os.cpu_count()} cores")
+
+    from taichi_swim import runtime
+    from taichi_swim.train.config import make_env
+
+    runtime.init()
+    env = make_env(ENV, min(args.eval_trajs, 16), {"water": args.water})
+    table, per_seed = [], {}
+    for seed in seeds:
+        results, failures = {}, {}
+        for algo in algos:
+            run_dir = Path(args.out_dir) / f"{algo}-seed{seed}"
+            ended = train(algo, seed, args, run_dir)
+            rows = evaluate_run(run_dir, env, args.eval_trajs, seed, args.minutes * 60)
+            if rows:
+                results[algo] = rows
+                table += [dict(r, algo=algo, seed=seed) for r in rows]
+            else:
+                failures[algo] = f"no checkpoint within the budget; the run was ended by {ended}"
+        per_seed[seed] = results, failures
+    env.close()
+
+    print(f"\n{'algo':<7} {'seed':>4}  {'checkpoint':<20} {'env steps':>10} {'wall s':>8} {'mean return':>12} "
+          f"{'head up':>8}")
+    for r in table:
+        print(f"{r['algo']:<7} {r['seed']:>4}  {r['checkpoint']:<20} {r['steps']:>10} {r['wall']:>8.0f} "
+              f"{r['ret']:>12.3f} {r['head']:>8.1%}")
+    for seed, (results, failures) in per_seed.items():
+        report_goals(seed, results, failures)
+
+
+if __name__ == "__main__":
+    main()
