@@ -166,8 +166,8 @@ def main():
     ap.add_argument("--out-dir", default="/tmp/bench_train", help="runs go to <out-dir>/<algo>-seed<S>")
     ap.add_argument("--eval-trajs", type=int, default=10, help="episodes per checkpoint evaluation")
     ap.add_argument("--est-fps", type=float, default=1500.0,
-                    help="expected training env steps/s (PPO, 64 envs, flat water on 2 cores: 1000-2000 by load), sizes "
-                         "--num-env-steps and --checkpoint-every")
+                    help="expected training env steps/s, sizes --num-env-steps and --checkpoint-every (PPO, "
+                         "64 envs, flat water on 2 cores: 1000-2000 by load)")
     ap.add_argument("--pretrain-steps", type=int, default=None,
                     help="hybrid SHAC steps (default: 200000, at most a third of the step budget)")
     ap.add_argument("--quick", action="store_true", help="1-minute budget, 2 evaluation episodes")
