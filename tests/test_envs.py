@@ -131,3 +131,14 @@ def test_render_returns_frames_for_every_task():
         frame = env.render()
         assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3
         env.close()
+
+
+def test_stable_baselines3_ppo_runs_on_the_single_env():
+    sb3 = pytest.importorskip("stable_baselines3")
+    env = gym.make("taichi_swim/HumanoidFloat-v0", water="flat", episode_length=64)
+    model = sb3.PPO("MlpPolicy", env, n_steps=512, batch_size=128, n_epochs=2, seed=0, device="cpu", verbose=0)
+    model.learn(total_timesteps=2048)
+    assert model.num_timesteps >= 2048
+    action, _ = model.predict(env.reset(seed=1)[0], deterministic=True)
+    assert env.action_space.contains(action.astype(np.float32))
+    env.close()

@@ -20,15 +20,15 @@ from ..kernels.articulation import SimParams
 from ..kernels.water import WaterConfig
 from ..urdf import humanoid_spec
 
-REWARD_TERMS = ("head_above_water", "surface_distance", "upright", "forward_velocity", "joint_velocity",
+REWARD_TERMS = ("head_above_water", "surface_distance", "rise", "upright", "forward_velocity", "joint_velocity",
                 "joint_limit", "torque", "alive")
 
 REWARD_PRESETS = {
-    "float": dict(head_above_water=1.0, surface_distance=1.0, upright=0.2, forward_velocity=0.0,
+    "float": dict(head_above_water=1.0, surface_distance=1.0, rise=1.0, upright=0.2, forward_velocity=0.0,
                   joint_velocity=0.05, joint_limit=0.05, torque=0.05, alive=0.0),
-    "float_sparse": dict(head_above_water=1.0, surface_distance=0.0, upright=0.0, forward_velocity=0.0,
+    "float_sparse": dict(head_above_water=1.0, surface_distance=0.0, rise=0.0, upright=0.0, forward_velocity=0.0,
                          joint_velocity=0.0, joint_limit=0.0, torque=0.0, alive=0.0),
-    "forward": dict(head_above_water=0.5, surface_distance=0.5, upright=0.1, forward_velocity=1.0,
+    "forward": dict(head_above_water=0.5, surface_distance=0.5, rise=0.5, upright=0.1, forward_velocity=1.0,
                     joint_velocity=0.05, joint_limit=0.05, torque=0.05, alive=0.0),
 }
 
@@ -56,8 +56,8 @@ class SwimConfig:
     """control steps per episode (then truncated)"""
     water: str = "grid"
     """'grid' (simulated free surface) or 'flat' (the assignment's plane)"""
-    grid_resolution: int = 32
-    """water cells per side in grid mode"""
+    grid_resolution: int = 16
+    """water cells per side in grid mode (16 = 0.5 m cells; finer grids make a floating box unstable, see README)"""
     water_damping: float = 0.2
     """wave damping rate [1/s]"""
     drag_coef: float = 300.0
@@ -76,7 +76,7 @@ class SwimConfig:
     """overrides of individual reward weights"""
     invalid_action: str = "raise"
     """NaN/inf actions: 'raise' a ValueError or 'zero' them (and flag info['invalid_action'])"""
-    blowup_velocity: float = 100.0
+    blowup_velocity: float = 1000.0
     """a state with any |q̇| above this [rad/s or m/s] (or non-finite) counts as blown up and is reset"""
 
     def validate(self) -> None:
@@ -129,6 +129,7 @@ class SwimVectorEnv(VectorEnv):
     Reward: the weighted sum of named terms, each bounded in [-1, 1] (``info["reward_<term>"]`` holds the
     weighted terms, which add up exactly to the reward): head_above_water (smooth indicator of the head
     centre above the local surface), surface_distance (−depth of the head below the surface, clipped to 1 m),
+    rise (torso upward velocity, clipped to ±1 m/s, while the head is under water),
     upright (torso z axis · world z), forward_velocity (torso x velocity, clipped to ±1 m/s), joint_velocity
     (−mean (q̇/10)², clipped), joint_limit (−share of joints in the outer 5 % of their range), torque
     (−mean (τ/τ_max)²), alive (1 per step).
@@ -153,7 +154,7 @@ class SwimVectorEnv(VectorEnv):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.config, self.num_envs, self.render_mode = config, int(num_envs), render_mode
         spec = humanoid_spec(mass_scale=config.mass_scale)
-        self.spec = spec
+        self.model_spec = spec
         params = SimParams(position_control=config.control_mode == "position",
                            torque_speed_limit=config.torque_speed_limit)
         water = WaterConfig(mode=config.water, resolution=config.grid_resolution, damping=config.water_damping,
@@ -209,6 +210,7 @@ class SwimVectorEnv(VectorEnv):
         mask = np.zeros(self.num_envs, dtype=bool)
         mask[envs] = True
         self.water.reset(mask)
+        self.sim.settle_water(mask)
         self.targets[envs] = 0.0
         self.elapsed[envs] = 0
         self.episode_return[envs] = 0.0
@@ -324,7 +326,7 @@ class SwimVectorEnv(VectorEnv):
         if getattr(self, "_stepper", None) is None:
             from ..kernels.autodiff import DiffStepper
             sim = self.sim
-            self._diff_sim = pool.acquire(self.spec, sim.model.params, self.num_envs, sim.T,
+            self._diff_sim = pool.acquire(self.model_spec, sim.model.params, self.num_envs, sim.T,
                                           sim.fluid.config if sim.fluid is not None else None,
                                           requires_grad=True, owner=self)
             self._diff_lease = self._diff_sim._lease
@@ -479,6 +481,7 @@ def reward_terms(parts, torque_ratio, lower, upper):
     return {
         "head_above_water": torch.sigmoid((head_rel / 0.02).clamp(-50, 50)),
         "surface_distance": -(-head_rel).clamp(0.0, 1.0),
+        "rise": parts["vel"][:, 2].clamp(-1.0, 1.0) * torch.sigmoid((-head_rel / 0.02).clamp(-50, 50)),
         "upright": parts["up"],
         "forward_velocity": parts["vel"][:, 0].clamp(-1.0, 1.0),
         "joint_velocity": -((parts["qd"] / 10.0) ** 2).mean(dim=1).clamp(0.0, 1.0),

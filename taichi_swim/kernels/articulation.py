@@ -46,10 +46,14 @@ class SimParams:
     """PD damping = this × stiffness [s]"""
     torque_speed_limit: float = 0.0
     """torque control: max torque scaled by 1/(1+(q̇/limit)²) [rad/s]; 0 disables"""
-    limit_stiffness_per_max_torque: float = 100.0
+    limit_stiffness_per_max_torque: float = 1000.0
     """joint-limit spring = this × max torque [1/rad]"""
-    limit_damping_per_max_torque: float = 1.0
+    limit_damping_per_max_torque: float = 10.0
     """joint-limit damper (when beyond the limit) = this × max torque [s/rad]"""
+    max_joint_velocity: float = 40.0
+    """joint speed beyond which a strong implicit damper acts (motor back-EMF, keeps max-torque flailing stable) [rad/s]"""
+    speed_damping_per_max_torque: float = 1.0
+    """that damper = this × max torque [s/rad]"""
     friction_velocity: float = 0.05
     """joint Coulomb friction smoothing velocity [rad/s]"""
     floor: bool = True
@@ -77,6 +81,7 @@ class SimParams:
         if not (np.isfinite(self.dt) and 0 < self.dt <= 0.05):
             raise ValueError(f"SimParams.dt must be in (0, 0.05] s, got {self.dt}")
         for name in ("kp_per_max_torque", "kd_per_kp", "torque_speed_limit", "limit_stiffness_per_max_torque",
+                     "max_joint_velocity", "speed_damping_per_max_torque",
                      "limit_damping_per_max_torque", "contact_stiffness", "contact_damping", "contact_friction",
                      "self_stiffness", "self_damping"):
             if not (np.isfinite(getattr(self, name)) and getattr(self, name) >= 0):

@@ -53,6 +53,7 @@ class Simulator:
         self.pn, self.pf = vec(), vec()
         self.Uw, self.Uv, self.D, self.u = vec(), vec(), sca(), sca()
         self.tauj, self.arm = sca(), sca()          # joint torque and implicit joint inertia from _joint_torque
+        self.JA, self.JB, self.JC, self.jn, self.jf = mat(), mat(), mat(), vec(), vec()   # projected I^a, p^a
         self.aw, self.av = vec(), vec()
         self.ext_f, self.ext_t = vec(), vec()      # world force and torque about the body origin (contacts)
         self.fl_f, self.fl_t = vec(), vec()        # fluid accumulators of the current refresh
@@ -231,8 +232,12 @@ class Simulator:
             tau += ti.min(ti.max(self.tau[e, j], -limit), limit)
         kl = m.params.limit_stiffness_per_max_torque * m.max_torque[b]
         cl = m.params.limit_damping_per_max_torque * m.max_torque[b]
-        above = ti.cast(m.has_upper[b] * (angle > m.upper[b]), float)
-        below = ti.cast(m.has_lower[b] * (angle < m.lower[b]), float)
+        above = ti.cast(m.has_upper[b] * (predicted > m.upper[b]), float)     # active if the step would cross
+        below = ti.cast(m.has_lower[b] * (predicted < m.lower[b]), float)
+        over = ti.max(ti.abs(rate) - m.params.max_joint_velocity, 0.0)
+        fast = ti.cast(over > 0, float)
+        tau -= fast * m.params.speed_damping_per_max_torque * tmax * (rate - ti.math.sign(rate) * m.params.max_joint_velocity)
+        arm += fast * m.params.speed_damping_per_max_torque * tmax * dt
         tau -= above * (kl * (predicted - m.upper[b]) + cl * rate) + below * (kl * (predicted - m.lower[b]) + cl * rate)
         arm += (above + below) * (kl * dt * dt + cl * dt)
         return tau, arm
@@ -261,8 +266,8 @@ class Simulator:
             self.arm[e, b] = arm
 
     @ti.func
-    def _aba_inertia_body(self, e, b):
-        """Leaves-to-root pass for body b > 0: project out its joint and add it to the parent."""
+    def _aba_project_body(self, e, b):
+        """Leaves-to-root pass, part 1, body b > 0: project its joint out of its articulated inertia."""
         sw, sv = self._joint_subspace(b)
         A, B, C = self.IA[e, b], self.IB[e, b], self.IC[e, b]
         Uw, Uv = inertia_mul(A, B, C, sw, sv)
@@ -275,13 +280,19 @@ class Simulator:
         Aa = A - Uw.outer_product(Uw) / D
         Ba = B - Uw.outer_product(Uv) / D
         Ca = C - Uv.outer_product(Uv) / D
-        cw, cv = self.cw[e, b], self.cv[e, b]
-        bn, bf = inertia_mul(Aa, Ba, Ca, cw, cv)
-        pn = self.pn[e, b] + bn + Uw * (u / D)
-        pf = self.pf[e, b] + bf + Uv * (u / D)
+        self.JA[e, b] = Aa
+        self.JB[e, b] = Ba
+        self.JC[e, b] = Ca
+        bn, bf = inertia_mul(Aa, Ba, Ca, self.cw[e, b], self.cv[e, b])
+        self.jn[e, b] = self.pn[e, b] + bn + Uw * (u / D)
+        self.jf[e, b] = self.pf[e, b] + bf + Uv * (u / D)
+
+    @ti.func
+    def _aba_to_parent_body(self, e, b):
+        """Leaves-to-root pass, part 2: add body b's projected inertia and bias force to its parent."""
         E, r = self.E[e, b], self.r[e, b]
-        Ap, Bp, Cp = inertia_to_parent(E, r, Aa, Ba, Ca)
-        n_p, f_p = force_to_parent(E, r, pn, pf)
+        Ap, Bp, Cp = inertia_to_parent(E, r, self.JA[e, b], self.JB[e, b], self.JC[e, b])
+        n_p, f_p = force_to_parent(E, r, self.jn[e, b], self.jf[e, b])
         p = self.model.parent[b]
         self.IA[e, p] += Ap
         self.IB[e, p] += Bp
@@ -381,7 +392,8 @@ class Simulator:
                 self._fluid_commit(t, e, b)
                 self._aba_init(t, e, b)
             for i in range(m.nb - 1):
-                self._aba_inertia_body(e, m.nb - 1 - i)
+                self._aba_project_body(e, m.nb - 1 - i)
+                self._aba_to_parent_body(e, m.nb - 1 - i)
 
     @ti.kernel
     def _fast_accelerations_integrate(self, t: ti.i32):
@@ -402,6 +414,16 @@ class Simulator:
             self._kin_root(t, e)
             for b in range(1, self.model.nb):
                 self._kin_body(t, e, b)
+
+    def settle_water(self, env_mask) -> None:
+        """After placing bodies (reset): count their current displacement as already in the water of slot 0,
+        so a body put into the pool does not raise a spurious hump. ``env_mask`` (N,) bool."""
+        if not self.has_grid:
+            return
+        self._fast_kinematics(0)
+        self.fluid.clear_sources(0)
+        self.k_fluid(0)
+        self.fluid.settle(env_mask)
 
     def kinematics(self, t: int) -> None:
         """Body poses and velocities of slot t into ``pw``, ``Rw``, ``w``, ``v`` (one launch)."""
@@ -452,9 +474,14 @@ class Simulator:
             self._aba_init(t, e, b)
 
     @ti.kernel
-    def k_aba_inertia_level(self, level: ti.i32, count: ti.i32):
+    def k_aba_project_level(self, level: ti.i32, count: ti.i32):
         for e, i in ti.ndrange(self.N, count):
-            self._aba_inertia_body(e, self.model.level_body[level, i])
+            self._aba_project_body(e, self.model.level_body[level, i])
+
+    @ti.kernel
+    def k_aba_to_parent_level(self, level: ti.i32, count: ti.i32):
+        for e, i in ti.ndrange(self.N, count):
+            self._aba_to_parent_body(e, self.model.level_body[level, i])
 
     @ti.kernel
     def k_aba_root(self):
@@ -489,7 +516,8 @@ class Simulator:
             launches.append((self.k_fluid, (t,)))
         launches.append((self.k_aba_init, (t,)))
         for d in range(m.num_levels - 1, 0, -1):
-            launches.append((self.k_aba_inertia_level, (d, len(m.levels[d]))))
+            launches.append((self.k_aba_project_level, (d, len(m.levels[d]))))
+            launches.append((self.k_aba_to_parent_level, (d, len(m.levels[d]))))
         launches.append((self.k_aba_root, ()))
         for d in range(1, m.num_levels):
             launches.append((self.k_aba_acc_level, (d, len(m.levels[d]))))
@@ -517,10 +545,10 @@ class Simulator:
 
     def _intermediate_vector_fields(self):
         return [self.r, self.pw, self.w, self.v, self.cw, self.cv, self.pn, self.pf, self.Uw, self.Uv, self.aw,
-                self.av, self.ext_f, self.ext_t, self.fl_f, self.fl_t]
+                self.av, self.ext_f, self.ext_t, self.fl_f, self.fl_t, self.jn, self.jf]
 
     def _intermediate_matrix_fields(self):
-        return [self.E, self.Rw, self.IA, self.IB, self.IC]
+        return [self.E, self.Rw, self.IA, self.IB, self.IC, self.JA, self.JB, self.JC]
 
     def backward_step(self, t: int) -> None:
         """Reverse-mode through step t: recompute its intermediates from slot t, then run the adjoints.

@@ -1,0 +1,132 @@
+"""Reverse-mode gradients through body, contacts and water against central finite differences (float64).
+
+One compiled configuration for the whole file (a floating box with a two-link arm, floor contact, grid water):
+compiling Taichi's adjoint kernels is the expensive part. Known kinks (limit activation, contact onset, the
+submerged-fraction clamps) are avoided by the chosen states: the body stays in contact or out of it for the
+whole horizon, away from joint limits and fully submerged.
+"""
+import os
+
+import numpy as np
+import pytest
+import torch
+
+from taichi_swim.kernels import pool
+from taichi_swim.kernels.articulation import SimParams
+from taichi_swim.kernels.autodiff import DiffStepper, control_step
+from taichi_swim.kernels.water import WaterConfig
+
+from models import chain_spec
+
+N = 2
+
+# Taichi 1.7 needs many minutes (on 2 cores) to compile the adjoints of the articulated-body kernels, more
+# than CI's budget: run these with TAICHI_SWIM_GRADCHECK=1 (the kernels then stay in the offline cache).
+pytestmark = pytest.mark.skipif(os.environ.get("TAICHI_SWIM_GRADCHECK") != "1",
+                                reason="adjoint compilation takes too long for CI; set TAICHI_SWIM_GRADCHECK=1")
+
+
+@pytest.fixture(scope="module")
+def stepper():
+    spec = chain_spec([(1.0, 0.3, 0.08), (0.8, 0.25, 0.08)], floating=True, root_box=(12.0, (0.3, 0.3, 0.15)),
+                      root_pos=(0, 0, 1.0), axis=(0.3, 1.0, 0.2), damping=0.5)
+    spec.joint_max_torque[:] = 20.0
+    params = SimParams(position_control=True, floor=True, self_collision=False)
+    sim = pool.acquire(spec, params, N, 11, WaterConfig(mode="grid", resolution=16, dt=params.dt), requires_grad=True)
+    return DiffStepper(sim)
+
+
+def start_state(stepper, z, rng):
+    sim = stepper.sim
+    q = torch.tensor(np.tile(sim.default_q(), (N, 1)))
+    q[:, 2] = z
+    q[:, 7:] = torch.tensor(rng.uniform(-0.4, 0.4, (N, 2)))
+    qd = torch.tensor(rng.normal(scale=0.2, size=(N, sim.model.nv)))
+    R = sim.fluid.R
+    eta = torch.tensor(rng.normal(scale=0.005, size=(N, R, R)))
+    zeros = [torch.zeros(N, R + 1, R, dtype=torch.float64), torch.zeros(N, R, R + 1, dtype=torch.float64),
+             torch.zeros(N, R, R, dtype=torch.float64)]
+    return [q, qd, eta] + zeros
+
+
+def rollout_loss(stepper, state, targets, mass_scale, max_torque, weights):
+    """Weighted sum of head-height-like, displacement and state terms after len(targets) control steps."""
+    tau = torch.zeros(N, 2, dtype=torch.float64)
+    start_x = state[0][:, 0]
+    loss = 0.0
+    for target in targets:
+        state, pw, Rw = control_step(stepper, state, tau, target, mass_scale, max_torque)
+        loss = loss + pw[:, 2, 2].sum() + Rw[:, 1, 0, 2].sum()          # link height, link tilt
+    loss = loss + (state[0][:, 0] - start_x).sum()                       # forward displacement
+    return loss + sum((w * s).sum() for w, s in zip(weights, state))
+
+
+def check_directional(f, inputs, names, rng, eps=1e-6, tol=1e-4):
+    """Compare autodiff and central differences of scalar f(*inputs) along a random direction per input."""
+    xs = [x.detach().clone().requires_grad_(True) for x in inputs]
+    f(*xs).backward()
+    for i, (x, name) in enumerate(zip(xs, names)):
+        d = torch.tensor(rng.normal(size=x.shape))
+        with torch.no_grad():
+            plus = [y.detach() + (eps * d if j == i else 0) for j, y in enumerate(xs)]
+            minus = [y.detach() - (eps * d if j == i else 0) for j, y in enumerate(xs)]
+            fd = (f(*plus) - f(*minus)).item() / (2 * eps)
+        ad = (x.grad * d).sum().item()
+        print(f"{name}: autodiff {ad:.8e} finite difference {fd:.8e}")
+        assert abs(ad - fd) <= tol * max(abs(fd), 1e-8), name
+
+
+def test_one_control_step_with_water(stepper):
+    rng = np.random.default_rng(0)
+    state = start_state(stepper, 1.0, rng)
+    weights = [torch.tensor(rng.normal(size=s.shape)) for s in state]
+    target = torch.tensor(rng.uniform(-0.3, 0.3, (N, 2)))
+    ms, mt = torch.tensor(1.0, dtype=torch.float64), torch.full((2,), 20.0, dtype=torch.float64)
+
+    def f(q, qd, eta, target, ms, mt):
+        return rollout_loss(stepper, [q, qd, eta] + state[3:], [target], ms, mt, weights)
+    check_directional(f, [state[0], state[1], state[2], target, ms, mt],
+                      ["q", "qd", "eta", "target", "mass_scale", "max_torque"], rng)
+
+
+def test_sixteen_control_steps_with_floor_contact_and_water(stepper):
+    rng = np.random.default_rng(1)
+    state = start_state(stepper, 0.05, rng)          # box pressed into the floor, under 2 m of water
+    weights = [torch.zeros_like(s) for s in state]
+    targets = torch.tensor(rng.uniform(-0.3, 0.3, (16, N, 2)))
+    ms, mt = torch.tensor(1.0, dtype=torch.float64), torch.full((2,), 20.0, dtype=torch.float64)
+
+    def f(targets, ms):
+        return rollout_loss(stepper, state, list(targets), ms, mt, weights)
+    check_directional(f, [targets, ms], ["actions", "mass_scale"], rng)
+
+
+def test_torch_bridge_passes_gradcheck(stepper):
+    rng = np.random.default_rng(2)
+    state = start_state(stepper, 1.0, rng)
+    ms, mt = torch.tensor(1.0, dtype=torch.float64), torch.full((2,), 20.0, dtype=torch.float64)
+    tau = torch.zeros(N, 2, dtype=torch.float64)
+
+    def f(target):
+        new, pw, _ = control_step(stepper, state, tau, target, ms, mt)
+        return new[0][:, 7:], pw[:, 2]
+    target = torch.tensor(rng.uniform(-0.3, 0.3, (N, 2)), requires_grad=True)
+    assert torch.autograd.gradcheck(f, (target,), eps=1e-6, atol=1e-6, rtol=1e-4)
+
+
+def test_gradient_norms_stay_finite_over_64_steps(stepper):
+    rng = np.random.default_rng(3)
+    state = start_state(stepper, 1.0, rng)
+    ms, mt = torch.tensor(1.0, dtype=torch.float64), torch.full((2,), 20.0, dtype=torch.float64)
+    tau = torch.zeros(N, 2, dtype=torch.float64)
+    targets = torch.tensor(rng.uniform(-1, 1, (64, N, 2)), requires_grad=True)
+    norms = []
+    s = state
+    loss_terms = []
+    for t in range(64):
+        s, pw, _ = control_step(stepper, s, tau, targets[t], ms, mt)
+        loss_terms.append(pw[:, 0, 2].sum())
+    torch.stack(loss_terms).sum().backward()
+    norms = targets.grad.norm(dim=(1, 2))
+    print("gradient norm of the action at step t (t = 0, 16, 32, 48, 63):", norms[[0, 16, 32, 48, 63]].tolist())
+    assert torch.isfinite(targets.grad).all()
