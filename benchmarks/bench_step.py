@@ -1,0 +1,339 @@
+"""Simulation steps per second of the humanoid: taichi_swim (1 and 2 threads) against MuJoCo, in one run.
+
+Scenario (both engines): no water, position control (random PD targets, uniform in the joint limits, new every
+control step of 10 simulation steps at dt = 1/480 s), floor on. Every episode starts with the torso at z = 1.3 m,
+joints at 0, at rest, so the humanoid falls to the floor; an episode is ``--control-steps`` control steps.
+
+taichi_swim: ``Simulator(model, N, time_len=11)`` per N, float32; per control step ``set_control(target=...)``,
+``steps(0, 10)``, ``copy_slot(10, 0)``. Each thread count runs in its own subprocess (Taichi is initialised once
+per process). The first control step of each N (kernel compilation, or loading from Taichi's offline cache) is
+timed separately; ``--cold-cache`` gives the workers an empty cache so that it is the real compile time.
+
+MuJoCo: ``spec_to_mjcf(humanoid_spec(), contact=True, limits=True)`` (the exporter adds no floor) plus
+* a floor plane ``<geom type="plane">`` in the worldbody;
+* one ``<position>`` actuator per joint with the kernels' gains: kp = 20 × max torque, kv = 0.05 × kp,
+  forcerange ± max torque (a hard clip where the kernels saturate smoothly with tanh);
+* ``<contact><exclude>`` for every body pair the kernels never collide (adjacent links, pairs touching in the
+  reference pose), so both engines test the same body pairs (MuJoCo with box-box contacts, the kernels with
+  sphere proxies; both collide every box with the floor).
+Integrator: the exporter's Euler with eulerdamp disabled, at the same dt. Joint limits are MuJoCo constraints
+(springs in the kernels). MuJoCo runs in this process: a single-env ``mj_step`` loop, and for the batch one
+``mujoco.rollout.Rollout(nthread=k).rollout(..., nstep=10)`` call per control step (nthread=0: calling thread).
+
+    python benchmarks/bench_step.py [--quick] [--envs 1 64 256 1024] [--threads 1 2] [--seconds S]
+                                    [--control-steps C] [--cold-cache]
+"""
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+import xml.etree.ElementTree as ET
+
+import numpy as np
+
+DT = 1.0 / 480.0
+SKIP = 10            # simulation steps per control step
+START_Z = 1.3        # torso start height (m)
+SEED = 0
+
+
+def target_bank(spec, num_envs: int, control_steps: int) -> np.ndarray:
+    """(control_steps, num_envs, nj) random PD targets [rad], uniform in the joint limits (same in both engines)."""
+    rng = np.random.default_rng(SEED)
+    lo, hi = spec.joint_lower[1:], spec.joint_upper[1:]
+    return rng.uniform(lo, hi, (control_steps, num_envs, spec.num_dofs))
+
+
+def timed_episodes(run_episode, seconds: float) -> tuple[int, float, float]:
+    """Run whole episodes until ``seconds`` have passed (at least one): (episodes, wall s, process CPU s)."""
+    episodes, start, cpu = 0, time.perf_counter(), time.process_time()
+    while episodes == 0 or time.perf_counter() - start < seconds:
+        run_episode()
+        episodes += 1
+    return episodes, time.perf_counter() - start, time.process_time() - cpu
+
+
+def per_call_us(fn, calls: int) -> float:
+    """Mean wall time of fn() in microseconds over ``calls`` calls (after one warm-up call)."""
+    import taichi as ti
+    fn()
+    ti.sync()
+    start = time.perf_counter()
+    for _ in range(calls):
+        fn()
+    ti.sync()
+    return 1e6 * (time.perf_counter() - start) / calls
+
+
+# ---------------------------------------------------------------------------------------------- taichi_swim worker
+def taichi_worker(envs, threads: int, control_steps: int, seconds: float) -> dict:
+    """Throughput and launch-cost figures of the kernels at one thread count (run in a subprocess)."""
+    import taichi as ti
+
+    import taichi_swim
+    from taichi_swim.kernels.articulation import Model, SimParams
+    from taichi_swim.kernels.dynamics import Simulator
+    from taichi_swim.urdf import humanoid_spec
+
+    os.environ.setdefault("TAICHI_SWIM_LOG", "error")   # the f64 -> f32 host copies warn on every compile
+    taichi_swim.init("cpu", "float32", threads)
+    spec = humanoid_spec()
+    model = Model(spec, SimParams(position_control=True, floor=True))
+
+    @ti.kernel
+    def touch(x: ti.template()):
+        for e in x:
+            x[e] += 1.0
+
+    out = {}
+    for n in envs:
+        sim = Simulator(model, n, time_len=SKIP + 1)
+        q0 = np.tile(sim.default_q(), (n, 1))
+        q0[:, 2], q0[:, 3:7] = START_Z, (1.0, 0.0, 0.0, 0.0)
+        qd0 = np.zeros((n, model.nv))
+        bank = target_bank(spec, n, control_steps)
+
+        def control_step(targets):
+            sim.set_control(target=targets)
+            sim.steps(0, SKIP)
+            sim.copy_slot(SKIP, 0)
+
+        def episode():
+            sim.set_state(0, q0, qd0)
+            for targets in bank:
+                control_step(targets)
+            ti.sync()
+
+        sim.set_state(0, q0, qd0)
+        start = time.perf_counter()
+        control_step(bank[0])
+        ti.sync()
+        compile_s = time.perf_counter() - start
+        episodes, elapsed, cpu = timed_episodes(episode, seconds)
+        env_steps = n * SKIP * control_steps * episodes
+        z = sim.get_q(0)[:, 2]
+        blown = int(sim.blown_up(0).sum())
+        calls = max(20, min(2000, 200000 // n))
+        field = ti.field(ti.f32, n)
+        out[n] = {
+            "steps_per_s": env_steps / elapsed, "cpu_us": 1e6 * cpu / env_steps,
+            "compile_s": compile_s,
+            "empty_launch_us": per_call_us(lambda: touch(field), calls),
+            "stage_us": [per_call_us(lambda k=k: k(0), calls) for k in
+                         (sim._fast_kinematics_forces, sim._fast_articulated_inertia,
+                          sim._fast_accelerations_integrate)],
+            "set_control_us": per_call_us(lambda: sim.set_control(target=bank[0]), calls),
+            "copy_slot_us": per_call_us(lambda: sim.copy_slot(SKIP, 0), calls),
+            "final_z": float(np.mean(z)), "blown_up": blown,
+        }
+    return out
+
+
+def run_workers(envs, threads, control_steps, seconds, cold_cache: bool) -> dict:
+    """{threads: worker result} from one subprocess per thread count (sequential: they would share the cores)."""
+    env = dict(os.environ)
+    tmp = tempfile.TemporaryDirectory(prefix="bench_step_cache_") if cold_cache else None
+    if tmp is not None:
+        env["TI_OFFLINE_CACHE_FILE_PATH"] = tmp.name
+    results = {}
+    for k in threads:
+        cmd = [sys.executable, os.path.abspath(__file__), "--worker", "--threads", str(k),
+               "--control-steps", str(control_steps), "--seconds", str(seconds), "--envs", *map(str, envs)]
+        proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
+        if proc.returncode != 0:
+            sys.exit(f"worker with {k} thread(s) failed:\n{proc.stderr}")
+        results[k] = {int(n): r for n, r in json.loads(proc.stdout.strip().splitlines()[-1]).items()}
+    if tmp is not None:
+        tmp.cleanup()
+    return results
+
+
+# ---------------------------------------------------------------------------------------------- MuJoCo
+def mujoco_model(spec):
+    """The humanoid in MuJoCo with floor, position actuators and the kernels' collision pairs (module doc)."""
+    import mujoco
+
+    from taichi_swim.kernels.articulation import SimParams, reference_body_poses, self_collision_pairs, sphere_proxies
+    from taichi_swim.mjcf import spec_to_mjcf
+
+    params = SimParams()
+    root = ET.fromstring(spec_to_mjcf(spec, timestep=DT, contact=True, limits=True))
+    ET.SubElement(root.find("worldbody"), "geom", name="floor", type="plane", size="0 0 1")
+    bodies, centres, radii = sphere_proxies(spec)
+    pos, rot = reference_body_poses(spec)
+    world_centres = np.array([pos[b] + rot[b] @ c for b, c in zip(bodies, centres)])
+    pairs = self_collision_pairs(spec, bodies, radii, world_centres)
+    colliding = {tuple(sorted((int(bodies[i]), int(bodies[j])))) for i, j in pairs}
+    with_geoms = sorted(set(int(b) for b in spec.geom_body))
+    contact = ET.SubElement(root, "contact")
+    for a in with_geoms:
+        for b in with_geoms:
+            if a < b and (a, b) not in colliding:
+                ET.SubElement(contact, "exclude", body1=spec.body_names[a], body2=spec.body_names[b])
+    actuator = ET.SubElement(root, "actuator")
+    for i in range(1, spec.num_bodies):
+        tmax = float(spec.joint_max_torque[i])
+        kp = params.kp_per_max_torque * tmax
+        ET.SubElement(actuator, "position", joint=spec.joint_names[i], kp=repr(kp), kv=repr(params.kd_per_kp * kp),
+                      ctrllimited="false", forcelimited="true", forcerange=f"{-tmax!r} {tmax!r}")
+    return mujoco.MjModel.from_xml_string(ET.tostring(root, encoding="unicode"))
+
+
+def mujoco_start(model):
+    """(MjData at the start pose, its full physics state vector)."""
+    import mujoco
+    data = mujoco.MjData(model)
+    data.qpos[2] = START_Z
+    mujoco.mj_forward(model, data)
+    state = np.empty(mujoco.mj_stateSize(model, mujoco.mjtState.mjSTATE_FULLPHYSICS))
+    mujoco.mj_getState(model, data, state, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    return data, state
+
+
+def mujoco_single(model, bank, seconds: float) -> tuple[float, float]:
+    """(steps/s, CPU us per step) of a Python loop of ``mj_step`` on one env."""
+    import mujoco
+    data, start_state = mujoco_start(model)
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+
+    def episode():
+        mujoco.mj_setState(model, data, start_state, spec)
+        for targets in bank[:, 0]:
+            data.ctrl[:] = targets
+            for _ in range(SKIP):
+                mujoco.mj_step(model, data)
+
+    episodes, elapsed, cpu = timed_episodes(episode, seconds)
+    steps = SKIP * len(bank) * episodes
+    return steps / elapsed, 1e6 * cpu / steps
+
+
+def mujoco_batch(model, bank, threads: int, seconds: float) -> tuple[float, float, float]:
+    """(env-steps/s, CPU us per env-step, mean final torso z) of ``Rollout(nthread).rollout`` called once per
+    control step."""
+    import mujoco
+    from mujoco.rollout import Rollout
+    n = bank.shape[1]
+    _, start_state = mujoco_start(model)
+    datas = [mujoco.MjData(model) for _ in range(threads)]
+    out = np.empty((n, SKIP, start_state.size))
+    final = np.empty((n, start_state.size))
+    with Rollout(nthread=threads if threads > 1 else 0) as pool:
+        def episode():
+            state = np.tile(start_state, (n, 1))
+            for targets in bank:
+                pool.rollout(model, datas, state, targets[:, None, :], nstep=SKIP, state=out)
+                state = np.ascontiguousarray(out[:, -1])
+            final[:] = state
+
+        episode()
+        episodes, elapsed, cpu = timed_episodes(episode, seconds)
+    env_steps = n * SKIP * len(bank) * episodes
+    return env_steps / elapsed, 1e6 * cpu / env_steps, float(np.mean(final[:, 1 + 2]))   # state[0] is time
+
+
+# ---------------------------------------------------------------------------------------------- report
+def report(ours: dict, mj_single, mj_batch: dict, envs, threads, args, load) -> None:
+    """Print the tables, the analysis of where the time goes and the goal check."""
+    print(f"humanoid (23 DoF, 16 boxes), no water, floor on, position control, dt = 1/480 s, float32 kernels; "
+          f"episodes of {args.control_steps} control steps x {SKIP} steps from torso z = {START_Z} m")
+    print(f"load average (1 min) at start / end: {load[0]:.1f} / {load[1]:.1f} on {os.cpu_count()} cores")
+    cols = [f"ours {k}T" for k in threads] + [f"MJ {k}T" for k in threads]
+    print("\nenv-steps/s (all envs together); ratio = ours / MuJoCo rollout at the same thread count")
+    print(" | ".join(f"{h:>10}" for h in ["N", *cols, *(f"ratio {k}T" for k in threads)]))
+    for n in envs:
+        print(" | ".join([f"{n:>10d}"] + [f"{ours[k][n]['steps_per_s']:>10.0f}" for k in threads] +
+                         [f"{mj_batch[k][n][0]:>10.0f}" for k in threads] +
+                         [f"{ours[k][n]['steps_per_s'] / mj_batch[k][n][0]:>9.2f}x" for k in threads]))
+    line = f"MuJoCo single-env mj_step loop: {mj_single[0]:.0f} steps/s, {mj_single[1]:.1f} CPU us/step"
+    if 1 in envs:
+        line += "; ours at N=1: " + ", ".join(f"{k}T {ours[k][1]['steps_per_s'] / mj_single[0]:.2f}x" for k in threads)
+    print(line)
+
+    print("\nCPU us per env-step (process CPU time of all threads / env-steps) and cores busy (CPU / wall time)")
+    print(" | ".join(f"{h:>13}" for h in ["N", *cols, *(f"cores {c}" for c in cols)]))
+    for n in envs:
+        cpu = [ours[k][n]["cpu_us"] for k in threads] + [mj_batch[k][n][1] for k in threads]
+        rate = [ours[k][n]["steps_per_s"] for k in threads] + [mj_batch[k][n][0] for k in threads]
+        print(" | ".join([f"{n:>13d}"] + [f"{c:>13.1f}" for c in cpu] + [f"{c * r / 1e6:>13.2f}" for c, r in
+                                                                         zip(cpu, rate)]))
+    print("sanity, mean final torso z (m) [blown-up envs]: " + "; ".join(
+        f"N={n} ours " + ", ".join(f"{ours[k][n]['final_z']:.2f} [{ours[k][n]['blown_up']}]" for k in threads)
+        + f", MJ {mj_batch[threads[0]][n][2]:.2f}" for n in envs))
+
+    print("\nfirst control step (kernel compilation" +
+          (", empty offline cache" if args.cold_cache else "; less when Taichi's offline cache has the kernels") +
+          "), s: " + "; ".join(f"{k}T " + ", ".join(f"N={n} {ours[k][n]['compile_s']:.1f}" for n in envs)
+                               for k in threads))
+
+    print("\nwhere the time goes, us per call (a step = 3 kernel launches; set_control and copy_slot once per "
+          "control step; kernel/env = (step - 3 empty launches) / N)")
+    print(f"{'T':>2} {'N':>5} | {'empty':>7} {'kin+forces':>10} {'art.inert':>9} {'acc+integ':>9} {'step':>8} "
+          f"{'kernel/env':>10} | {'set_ctrl':>8} {'copy':>6}")
+    for k in threads:
+        for n in envs:
+            r = ours[k][n]
+            step = sum(r["stage_us"])
+            print(f"{k:>2} {n:>5} | {r['empty_launch_us']:7.1f} {r['stage_us'][0]:10.1f} {r['stage_us'][1]:9.1f} "
+                  f"{r['stage_us'][2]:9.1f} {step:8.1f} {(step - 3 * r['empty_launch_us']) / n:10.2f} | "
+                  f"{r['set_control_us']:8.1f} {r['copy_slot_us']:6.1f}")
+
+    lo, hi, top = envs[0], envs[-1], threads[-1]
+    small, large = ours[top][lo], ours[top][hi]
+    small_step, large_step = sum(small["stage_us"]), sum(large["stage_us"])
+    fixed = 3 * small["empty_launch_us"] + (small["set_control_us"] + small["copy_slot_us"]) / SKIP
+    stage = int(np.argmax(large["stage_us"]))
+    stage_name = ("kinematics+forces", "articulated inertia", "accelerations+integration")[stage]
+    print("\nwhat limits our throughput:")
+    print(f"  - fixed cost per step, independent of N: an empty kernel launch takes {small['empty_launch_us']:.0f} us "
+          f"(Taichi's Python-side launch path and waking the thread pool); 3 launches per step plus set_control "
+          f"and copy_slot per control step make ~{fixed:.0f} us, i.e. at most ~{1e6 / fixed:.0f} steps/s per batch. "
+          f"At N={lo} the step takes {small_step:.0f} us, {min(3 * small['empty_launch_us'] / small_step, 1):.0%} "
+          f"of it launch cost, and one env is one thread's serial work.")
+    print(f"  - per-env compute at N={hi} ({top}T): launches are {3 * large['empty_launch_us'] / large_step:.1%} "
+          f"of the step; the work is {large['cpu_us']:.1f} CPU us per env-step against MuJoCo's "
+          f"{mj_batch[threads[0]][hi][1]:.1f} (1-thread rollout); the largest stage is {stage_name} "
+          f"({large['stage_us'][stage] / large_step:.0%} of the step).")
+    if len(threads) > 1:
+        a = threads[0]
+        print(f"  - threads: {top}T/{a}T throughput at N={hi}: ours "
+              f"{large['steps_per_s'] / ours[a][hi]['steps_per_s']:.2f}x, MuJoCo "
+              f"{mj_batch[top][hi][0] / mj_batch[a][hi][0]:.2f}x; cores busy "
+              f"{large['cpu_us'] * large['steps_per_s'] / 1e6:.2f} (other processes share the machine: see the load).")
+    ratio = large["steps_per_s"] / mj_batch[top][hi][0]
+    print(f"\ngoal: >= 2x MuJoCo's batched throughput on 2 cores. At N={hi}, {top}T: ours/MuJoCo = {ratio:.2f}x -> "
+          + ("met." if ratio >= 2 else f"NOT met (needs {2 / ratio:.1f}x more throughput)."))
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--envs", type=int, nargs="+", default=[1, 64, 256, 1024])
+    ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--seconds", type=float, default=3.0, help="minimum timing window per measurement")
+    ap.add_argument("--control-steps", type=int, default=48, help="control steps per episode")
+    ap.add_argument("--cold-cache", action="store_true", help="workers compile into an empty offline cache")
+    ap.add_argument("--quick", action="store_true", help="N = 1, 64; 0.5 s windows; 24 control steps")
+    ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.quick:
+        args.envs, args.seconds, args.control_steps = [1, 64], 0.5, 24
+    if args.worker:
+        print(json.dumps(taichi_worker(args.envs, args.threads[0], args.control_steps, args.seconds)))
+        return
+    from taichi_swim.urdf import humanoid_spec
+    spec = humanoid_spec()
+    load = [os.getloadavg()[0]]
+    ours = run_workers(args.envs, args.threads, args.control_steps, args.seconds, args.cold_cache)
+    model = mujoco_model(spec)
+    mj_single = mujoco_single(model, target_bank(spec, 1, args.control_steps), args.seconds)
+    mj_batch = {k: {n: mujoco_batch(model, target_bank(spec, n, args.control_steps), k, args.seconds)
+                    for n in args.envs} for k in args.threads}
+    load.append(os.getloadavg()[0])
+    report(ours, mj_single, mj_batch, args.envs, args.threads, args, load)
+
+
+if __name__ == "__main__":
+    main()
