@@ -152,7 +152,8 @@ def main():
         start = time.perf_counter()
         loss.backward()
         first_bwd = time.perf_counter() - start
-        print(f"{water}: first forward {first_fwd:.1f} s, first backward {first_bwd:.1f} s (compile)", flush=True)
+        print(f"{water}: first forward {first_fwd:.1f} s, first backward {first_bwd:.1f} s (kernel compilation; less "
+              "when Taichi's offline cache has the kernels)", flush=True)
         fwd_launches, bwd_launches = r.launches_per_control_step()
         fixed_mb = field_bytes(r.sim, r.sim.model, *([r.sim.fluid] if r.sim.fluid is not None else [])) / 2 ** 20
         for h in args.horizons:

@@ -17,8 +17,9 @@ MuJoCo: ``spec_to_mjcf(humanoid_spec(), contact=True, limits=True)`` (the export
   reference pose), so both engines test the same body pairs (MuJoCo with box-box contacts, the kernels with
   sphere proxies; both collide every box with the floor).
 Integrator: the exporter's Euler with eulerdamp disabled, at the same dt. Joint limits are MuJoCo constraints
-(springs in the kernels). MuJoCo runs in this process: a single-env ``mj_step`` loop, and for the batch one
-``mujoco.rollout.Rollout(nthread=k).rollout(..., nstep=10)`` call per control step (nthread=0: calling thread).
+(springs in the kernels). MuJoCo runs in the same worker, right after ours at each N (so that each ratio
+compares neighbouring measurements): for the batch one ``mujoco.rollout.Rollout(nthread=k).rollout(...,
+nstep=10)`` call per control step (k = 1: nthread=0, the calling thread), and a single-env ``mj_step`` loop.
 
     python benchmarks/bench_step.py [--quick] [--envs 1 64 256 1024] [--threads 1 2] [--seconds S]
                                     [--control-steps C] [--cold-cache]
@@ -69,8 +70,9 @@ def per_call_us(fn, calls: int) -> float:
 
 
 # ---------------------------------------------------------------------------------------------- taichi_swim worker
-def taichi_worker(envs, threads: int, control_steps: int, seconds: float) -> dict:
-    """Throughput and launch-cost figures of the kernels at one thread count (run in a subprocess)."""
+def worker(envs, threads: int, control_steps: int, seconds: float) -> dict:
+    """Figures at one thread count (run in a subprocess): for each N our throughput and launch costs, then
+    MuJoCo's rollout right after it (paired in time); plus MuJoCo's single-env loop."""
     import taichi as ti
 
     import taichi_swim
@@ -82,6 +84,7 @@ def taichi_worker(envs, threads: int, control_steps: int, seconds: float) -> dic
     taichi_swim.init("cpu", "float32", threads)
     spec = humanoid_spec()
     model = Model(spec, SimParams(position_control=True, floor=True))
+    mj_model = mujoco_model(spec)
 
     @ti.kernel
     def touch(x: ti.template()):
@@ -128,8 +131,9 @@ def taichi_worker(envs, threads: int, control_steps: int, seconds: float) -> dic
             "set_control_us": per_call_us(lambda: sim.set_control(target=bank[0]), calls),
             "copy_slot_us": per_call_us(lambda: sim.copy_slot(SKIP, 0), calls),
             "final_z": float(np.mean(z)), "blown_up": blown,
+            "mujoco": mujoco_batch(mj_model, bank, threads, seconds),
         }
-    return out
+    return {"envs": out, "mj_single": mujoco_single(mj_model, target_bank(spec, 1, control_steps), seconds)}
 
 
 def run_workers(envs, threads, control_steps, seconds, cold_cache: bool) -> dict:
@@ -145,7 +149,7 @@ def run_workers(envs, threads, control_steps, seconds, cold_cache: bool) -> dict
         proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
         if proc.returncode != 0:
             sys.exit(f"worker with {k} thread(s) failed:\n{proc.stderr}")
-        results[k] = {int(n): r for n, r in json.loads(proc.stdout.strip().splitlines()[-1]).items()}
+        results[k] = json.loads(proc.stdout.strip().splitlines()[-1])
     if tmp is not None:
         tmp.cleanup()
     return results
@@ -301,8 +305,9 @@ def report(ours: dict, mj_single, mj_batch: dict, envs, threads, args, load) -> 
         a = threads[0]
         print(f"  - threads: {top}T/{a}T throughput at N={hi}: ours "
               f"{large['steps_per_s'] / ours[a][hi]['steps_per_s']:.2f}x, MuJoCo "
-              f"{mj_batch[top][hi][0] / mj_batch[a][hi][0]:.2f}x; cores busy "
-              f"{large['cpu_us'] * large['steps_per_s'] / 1e6:.2f} (other processes share the machine: see the load).")
+              f"{mj_batch[top][hi][0] / mj_batch[a][hi][0]:.2f}x; cores busy (process CPU / wall time): ours "
+              f"{large['cpu_us'] * large['steps_per_s'] / 1e6:.2f}, MuJoCo "
+              f"{mj_batch[top][hi][1] * mj_batch[top][hi][0] / 1e6:.2f} of {top}.")
     ratio = large["steps_per_s"] / mj_batch[top][hi][0]
     print(f"\ngoal: >= 2x MuJoCo's batched throughput on 2 cores. At N={hi}, {top}T: ours/MuJoCo = {ratio:.2f}x -> "
           + ("met." if ratio >= 2 else f"NOT met (needs {2 / ratio:.1f}x more throughput)."))
@@ -321,17 +326,14 @@ def main():
     if args.quick:
         args.envs, args.seconds, args.control_steps = [1, 64], 0.5, 24
     if args.worker:
-        print(json.dumps(taichi_worker(args.envs, args.threads[0], args.control_steps, args.seconds)))
+        print(json.dumps(worker(args.envs, args.threads[0], args.control_steps, args.seconds)))
         return
-    from taichi_swim.urdf import humanoid_spec
-    spec = humanoid_spec()
     load = [os.getloadavg()[0]]
-    ours = run_workers(args.envs, args.threads, args.control_steps, args.seconds, args.cold_cache)
-    model = mujoco_model(spec)
-    mj_single = mujoco_single(model, target_bank(spec, 1, args.control_steps), args.seconds)
-    mj_batch = {k: {n: mujoco_batch(model, target_bank(spec, n, args.control_steps), k, args.seconds)
-                    for n in args.envs} for k in args.threads}
+    results = run_workers(args.envs, args.threads, args.control_steps, args.seconds, args.cold_cache)
     load.append(os.getloadavg()[0])
+    ours = {k: {int(n): r for n, r in res["envs"].items()} for k, res in results.items()}
+    mj_batch = {k: {n: r["mujoco"] for n, r in ours[k].items()} for k in ours}
+    mj_single = results[args.threads[0]]["mj_single"]
     report(ours, mj_single, mj_batch, args.envs, args.threads, args, load)
 
 
