@@ -113,7 +113,7 @@ def test_free_fall_of_spinning_box_is_exact_projectile():
     continuous = np.array([0, 0, 5]) + v0 * t + np.array([0, 0, -9.81]) * t * t / 2
     assert np.allclose(pos, discrete, atol=1e-9)
     assert np.linalg.norm(pos - continuous) < 9.81 * dt * t
-    # torque-free rotation of a rigid body keeps the world angular momentum and the kinetic energy
+    # the COM velocity changes by g·t exactly, whatever the spin
     assert np.allclose(sim.get_qd(0)[0, :3], v0 + np.array([0, 0, -9.81]) * t, atol=1e-9)
 
 

@@ -7,7 +7,7 @@ Observations and rewards are computed in torch from the simulator's state so tha
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 
 import gymnasium as gym
 import numpy as np

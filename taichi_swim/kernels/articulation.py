@@ -19,15 +19,13 @@ joint-space inertia as ``dt·b + dt²·k`` (exact implicit Euler for diagonal jo
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import taichi as ti
 
 from .. import runtime
-from ..model_spec import PRISMATIC, REVOLUTE, ROOT_FREE, ModelSpec
-from .spatial import (axis_angle, cross_force, cross_motion, force_to_parent, inertia_mul, inertia_to_parent,
-                      motion_to_child, quat_to_mat, rigid_inertia, sigmoid, skew, softplus, solve_spd6)
+from ..model_spec import REVOLUTE, ModelSpec
 
 
 @dataclass
@@ -176,7 +174,6 @@ class Model:
             lb[d, :len(bodies)] = bodies
         self.level_body.from_numpy(lb)
 
-        v3, m3 = ti.types.vector(3, real), ti.types.matrix(3, 3, real)
         self.parent = ti.field(ti.i32, nb)
         self.jtype = ti.field(ti.i32, nb)
         self.jpos, self.jaxis = ti.Vector.field(3, real, nb), ti.Vector.field(3, real, nb)

@@ -13,7 +13,6 @@ clamps of the submerged fractions when a box fully enters or leaves the water (s
 """
 from __future__ import annotations
 
-import numpy as np
 import taichi as ti
 import torch
 

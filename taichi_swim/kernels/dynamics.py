@@ -7,10 +7,10 @@ Per simulation step t -> t+1 the stages are
 
 import numpy as np
 import taichi as ti
-import torch
 
 from .. import runtime
-from ..model_spec import PRISMATIC, REVOLUTE
+from ..mjcf import mat_to_quat
+from ..model_spec import REVOLUTE
 from .articulation import Model
 from .spatial import (axis_angle, cross_force, cross_motion, force_to_parent, inertia_mul, inertia_to_parent,
                       motion_to_child, quat_to_mat, rigid_inertia, sigmoid, softplus, solve_spd6)
@@ -617,7 +617,7 @@ class Simulator:
         q0 = np.zeros(m.nq)
         if m.floating:
             q0[:3] = m.spec.root_pos
-            q0[3:7] = _mat_to_quat(m.spec.root_rot)
+            q0[3:7] = mat_to_quat(m.spec.root_rot)
         return q0
 
     def set_state(self, t: int, q, qd, envs=None) -> None:
@@ -648,10 +648,6 @@ class Simulator:
         """World body-frame positions (N, nb, 3) and rotations (N, nb, 3, 3) from the last kinematics pass."""
         return self.pw.to_numpy(), self.Rw.to_numpy()
 
-    def torch_state(self, t: int):
-        """q, qd of slot t as torch tensors (copies)."""
-        return self.q.to_torch()[t], self.qd.to_torch()[t]
-
     @ti.kernel
     def copy_slot(self, src: ti.i32, dst: ti.i32):
         """Copy state (and held fluid wrench) from slot src to slot dst."""
@@ -680,14 +676,3 @@ class Simulator:
         """(N,) bool: envs whose slot-t state is non-finite, absurdly far, or faster than ``qd_limit``."""
         self._check(t, qd_limit)
         return self.bad.to_numpy().astype(bool)
-
-
-def _mat_to_quat(R) -> np.ndarray:
-    """Unit quaternion (w, x, y, z) of a rotation matrix."""
-    R = np.asarray(R, dtype=np.float64)
-    w = np.sqrt(max(0.0, 1.0 + R[0, 0] + R[1, 1] + R[2, 2])) / 2
-    x = np.copysign(np.sqrt(max(0.0, 1.0 + R[0, 0] - R[1, 1] - R[2, 2])) / 2, R[2, 1] - R[1, 2])
-    y = np.copysign(np.sqrt(max(0.0, 1.0 - R[0, 0] + R[1, 1] - R[2, 2])) / 2, R[0, 2] - R[2, 0])
-    z = np.copysign(np.sqrt(max(0.0, 1.0 - R[0, 0] - R[1, 1] + R[2, 2])) / 2, R[1, 0] - R[0, 1])
-    q = np.array([w, x, y, z])
-    return q / np.linalg.norm(q)
