@@ -12,8 +12,8 @@ from .. import runtime
 from ..mjcf import mat_to_quat
 from ..model_spec import REVOLUTE
 from .articulation import Model
-from .spatial import (axis_angle, cross_force, cross_motion, force_to_parent, inertia_mul, inertia_to_parent,
-                      motion_to_child, quat_to_mat, rigid_inertia, sigmoid, softplus, solve_spd6)
+from .spatial import (axis_angle, cross_force, cross_motion, force_to_parent, inertia_mul, inertia_to_parent, mm,
+                      motion_to_child, mtv, mv, quat_to_mat, rigid_inertia, sigmoid, softplus, solve_spd6)
 
 
 @ti.data_oriented
@@ -79,7 +79,7 @@ class Simulator:
             inv = 1.0 / ti.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
             R = quat_to_mat(qw * inv, qx * inv, qy * inv, qz * inv)
             p = ti.Vector([self.q[t, e, 0], self.q[t, e, 1], self.q[t, e, 2]])
-            v = R.transpose() @ ti.Vector([self.qd[t, e, 0], self.qd[t, e, 1], self.qd[t, e, 2]])
+            v = mtv(R, ti.Vector([self.qd[t, e, 0], self.qd[t, e, 1], self.qd[t, e, 2]]))
             w = ti.Vector([self.qd[t, e, 3], self.qd[t, e, 4], self.qd[t, e, 5]])
         self.Rw[e, 0] = R
         self.pw[e, 0] = p
@@ -111,18 +111,18 @@ class Simulator:
         angle = self.q[t, e, m.q_off + b - 1]
         rate = self.qd[t, e, m.v_off + b - 1]
         revolute = ti.cast(m.jtype[b] == REVOLUTE, float)
-        Rj = m.jrot[b] @ axis_angle(m.jaxis[b], angle * revolute)
-        r = m.jpos[b] + m.jrot[b] @ m.jaxis[b] * (angle * (1.0 - revolute))
+        Rj = mm(m.jrot[b], axis_angle(m.jaxis[b], angle * revolute))
+        r = m.jpos[b] + mv(m.jrot[b], m.jaxis[b]) * (angle * (1.0 - revolute))
         E = Rj.transpose()
         Rp = self.Rw[e, p]
         self.E[e, b] = E
         self.r[e, b] = r
-        self.Rw[e, b] = Rp @ Rj
-        self.pw[e, b] = self.pw[e, p] + Rp @ r
+        self.Rw[e, b] = mm(Rp, Rj)
+        self.pw[e, b] = self.pw[e, p] + mv(Rp, r)
         sw, sv = self._joint_subspace(b)
-        w, v = motion_to_child(E, r, self.w[e, p], self.v[e, p])
-        w += sw * rate
-        v += sv * rate
+        w0, v0 = motion_to_child(E, r, self.w[e, p], self.v[e, p])
+        w = w0 + sw * rate
+        v = v0 + sv * rate
         self.w[e, b] = w
         self.v[e, b] = v
         cw, cv = cross_motion(w, v, sw * rate, sv * rate)
@@ -134,41 +134,34 @@ class Simulator:
     def _point_velocity(self, e, b, point):
         """World velocity of a world point rigidly attached to body b."""
         R = self.Rw[e, b]
-        return R @ self.v[e, b] + (R @ self.w[e, b]).cross(point - self.pw[e, b])
+        return mv(R, self.v[e, b]) + mv(R, self.w[e, b]).cross(point - self.pw[e, b])
 
     @ti.func
-    def _floor_contact_geom(self, e, g):
-        """Penalty contact of the 8 corners of geom g's box with the floor plane (skipped when far above)."""
+    def _floor_contact_corner(self, e, g, k):
+        """Penalty contact of corner k (0..7) of geom g's box with the floor plane (skipped when well above)."""
         m = self.model
         b = m.geom_body[g]
-        R = self.Rw[e, b] @ m.geom_rot[g]
-        c = self.pw[e, b] + self.Rw[e, b] @ m.geom_pos[g]
-        h = m.geom_half[g]
-        if c[2] - h.norm() < m.params.floor_height + 10.0 * m.params.contact_width:
-            for k in range(8):
-                sign = ti.Vector([float(k & 1), float((k >> 1) & 1), float((k >> 2) & 1)]) * 2.0 - 1.0
-                corner = c + R @ (sign * h)
-                pen = m.params.floor_height - corner[2]
-                if pen > -10.0 * m.params.contact_width:
-                    vel = self._point_velocity(e, b, corner)
-                    depth = softplus(pen, m.params.contact_width)
-                    fn = (m.params.contact_stiffness * depth
-                          - m.params.contact_damping * vel[2] * sigmoid(pen, m.params.contact_width))
-                    fn = ti.max(fn, 0.0)
-                    vt = ti.Vector([vel[0], vel[1], 0.0])
-                    ft = -m.params.contact_friction * fn * vt / ti.sqrt(vt.norm_sqr()
-                                                                       + m.params.contact_slip_velocity ** 2)
-                    force = ft + ti.Vector([0.0, 0.0, fn])
-                    self.ext_f[e, b] += force
-                    self.ext_t[e, b] += (corner - self.pw[e, b]).cross(force)
+        sign = ti.Vector([float(k & 1), float((k >> 1) & 1), float((k >> 2) & 1)]) * 2.0 - 1.0
+        corner = self.pw[e, b] + mv(self.Rw[e, b], m.geom_pos[g] + mv(m.geom_rot[g], sign * m.geom_half[g]))
+        pen = m.params.floor_height - corner[2]
+        if pen > -10.0 * m.params.contact_width:
+            vel = self._point_velocity(e, b, corner)
+            depth = softplus(pen, m.params.contact_width)
+            fn = ti.max(m.params.contact_stiffness * depth
+                        - m.params.contact_damping * vel[2] * sigmoid(pen, m.params.contact_width), 0.0)
+            vt = ti.Vector([vel[0], vel[1], 0.0])
+            ft = -m.params.contact_friction * fn * vt / ti.sqrt(vt.norm_sqr() + m.params.contact_slip_velocity ** 2)
+            force = ft + ti.Vector([0.0, 0.0, fn])
+            self.ext_f[e, b] += force
+            self.ext_t[e, b] += (corner - self.pw[e, b]).cross(force)
 
     @ti.func
     def _self_collision_pair(self, e, k):
         m = self.model
         i, j = m.pair[k][0], m.pair[k][1]
         a, b = m.sphere_body[i], m.sphere_body[j]
-        ca = self.pw[e, a] + self.Rw[e, a] @ m.sphere_pos[i]
-        cb = self.pw[e, b] + self.Rw[e, b] @ m.sphere_pos[j]
+        ca = self.pw[e, a] + mv(self.Rw[e, a], m.sphere_pos[i])
+        cb = self.pw[e, b] + mv(self.Rw[e, b], m.sphere_pos[j])
         d = cb - ca
         dist = ti.sqrt(d.norm_sqr() + 1e-12)
         pen = m.sphere_radius[i] + m.sphere_radius[j] - dist
@@ -186,10 +179,10 @@ class Simulator:
     def _fluid_geom(self, t, e, g):
         m = self.model
         b = m.geom_body[g]
-        R = self.Rw[e, b] @ m.geom_rot[g]
-        c = self.pw[e, b] + self.Rw[e, b] @ m.geom_pos[g]
+        R = mm(self.Rw[e, b], m.geom_rot[g])
+        c = self.pw[e, b] + mv(self.Rw[e, b], m.geom_pos[g])
         Rb = self.Rw[e, b]
-        f, tq = self.fluid.box_wrench(t, e, c, R, m.geom_half[g], Rb @ self.v[e, b], Rb @ self.w[e, b],
+        f, tq = self.fluid.box_wrench(t, e, c, R, m.geom_half[g], mv(Rb, self.v[e, b]), mv(Rb, self.w[e, b]),
                                       self.pw[e, b])
         self.fl_f[e, b] += f
         self.fl_t[e, b] += tq
@@ -255,11 +248,11 @@ class Simulator:
         hn, hf = inertia_mul(A, B, C, w, v)
         pn, pf = cross_force(w, v, hn, hf)
         R = self.Rw[e, b]
-        com_w = R @ m.com[b]
+        com_w = mv(R, m.com[b])
         fw = mass * m.gravity[None] + self.ext_f[e, b] + self.fluid_f[t, e, b] + self.user_f[e, b]
         tw = com_w.cross(mass * m.gravity[None]) + self.ext_t[e, b] + self.fluid_t[t, e, b] + self.user_t[e, b]
-        self.pn[e, b] = pn - R.transpose() @ tw
-        self.pf[e, b] = pf - R.transpose() @ fw
+        self.pn[e, b] = pn - mtv(R, tw)
+        self.pf[e, b] = pf - mtv(R, fw)
         if b > 0:
             tau, arm = self._joint_torque(t, e, b)
             self.tauj[e, b] = tau
@@ -307,7 +300,7 @@ class Simulator:
         av = ti.Vector.zero(float, 3)
         if ti.static(m.floating):
             aw, av = solve_spd6(self.IA[e, 0], self.IB[e, 0], self.IC[e, 0], -self.pn[e, 0], -self.pf[e, 0])
-            acc = self.Rw[e, 0] @ (av + self.w[e, 0].cross(self.v[e, 0]))   # classical, world frame
+            acc = mv(self.Rw[e, 0], av + self.w[e, 0].cross(self.v[e, 0]))   # classical, world frame
             for k in ti.static(range(3)):
                 self.qdd[e, k] = acc[k]
                 self.qdd[e, 3 + k] = aw[k]
@@ -318,9 +311,9 @@ class Simulator:
     def _aba_acc_body(self, e, b):
         m = self.model
         p = m.parent[b]
-        aw, av = motion_to_child(self.E[e, b], self.r[e, b], self.aw[e, p], self.av[e, p])
-        aw += self.cw[e, b]
-        av += self.cv[e, b]
+        aw0, av0 = motion_to_child(self.E[e, b], self.r[e, b], self.aw[e, p], self.av[e, p])
+        aw = aw0 + self.cw[e, b]
+        av = av0 + self.cv[e, b]
         acc = (self.u[e, b] - self.Uw[e, b].dot(aw) - self.Uv[e, b].dot(av)) / self.D[e, b]
         sw, sv = self._joint_subspace(b)
         self.aw[e, b] = aw + sw * acc
@@ -373,7 +366,11 @@ class Simulator:
                 self._kin_body(t, e, b)
             if ti.static(m.params.floor):
                 for g in range(m.ng):
-                    self._floor_contact_geom(e, g)
+                    b = m.geom_body[g]
+                    centre = self.pw[e, b] + mv(self.Rw[e, b], m.geom_pos[g])
+                    if centre[2] - m.geom_half[g].norm() < m.params.floor_height + 10.0 * m.params.contact_width:
+                        for k in range(8):
+                            self._floor_contact_corner(e, g, k)
             if ti.static(m.has_pairs):
                 for k in range(m.num_pairs):
                     self._self_collision_pair(e, k)
@@ -454,8 +451,8 @@ class Simulator:
 
     @ti.kernel
     def k_floor(self):
-        for e, g in ti.ndrange(self.N, self.model.ng):
-            self._floor_contact_geom(e, g)
+        for e, g, k in ti.ndrange(self.N, self.model.ng, 8):
+            self._floor_contact_corner(e, g, k)
 
     @ti.kernel
     def k_self_collision(self):
@@ -577,14 +574,14 @@ class Simulator:
             for b in range(m.nb):
                 mass = m.mass[b] * m.mass_scale[None]
                 R = self.Rw[e, b]
-                com = self.pw[e, b] + R @ m.com[b]
-                w = R @ self.w[e, b]
-                vcom = R @ self.v[e, b] + w.cross(R @ m.com[b])
-                Iw = R @ (m.inertia[b] * m.mass_scale[None]) @ R.transpose()
-                self.diag[e, 0] += 0.5 * mass * vcom.norm_sqr() + 0.5 * w.dot(Iw @ w)
+                com = self.pw[e, b] + mv(R, m.com[b])
+                w = mv(R, self.w[e, b])
+                vcom = mv(R, self.v[e, b]) + w.cross(mv(R, m.com[b]))
+                Iw = mm(mm(R, m.inertia[b] * m.mass_scale[None]), R.transpose())
+                self.diag[e, 0] += 0.5 * mass * vcom.norm_sqr() + 0.5 * w.dot(mv(Iw, w))
                 self.diag[e, 1] += -mass * m.gravity[None].dot(com)
                 h = mass * vcom
-                L = com.cross(h) + Iw @ w
+                L = com.cross(h) + mv(Iw, w)
                 for k in ti.static(range(3)):
                     self.diag[e, 2 + k] += h[k]
                     self.diag[e, 5 + k] += L[k]

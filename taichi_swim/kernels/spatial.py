@@ -7,6 +7,35 @@ child coordinates and r is the child origin in parent coordinates.
 """
 import taichi as ti
 
+# Products are written out entry by entry: Taichi 1.7's ``@`` accumulates into a mutable local matrix, whose
+# reverse mode compiles super-linearly (two 3x3 products: 90 s; written out: 2 s).
+
+
+@ti.func
+def mm(X, Y):
+    """X Y of 3x3 matrices."""
+    return ti.Matrix([[X[i, 0] * Y[0, j] + X[i, 1] * Y[1, j] + X[i, 2] * Y[2, j] for j in ti.static(range(3))]
+                      for i in ti.static(range(3))])
+
+
+@ti.func
+def mtm(X, Y):
+    """X^T Y of 3x3 matrices."""
+    return ti.Matrix([[X[0, i] * Y[0, j] + X[1, i] * Y[1, j] + X[2, i] * Y[2, j] for j in ti.static(range(3))]
+                      for i in ti.static(range(3))])
+
+
+@ti.func
+def mv(X, v):
+    """X v of a 3x3 matrix and a 3-vector."""
+    return ti.Vector([X[i, 0] * v[0] + X[i, 1] * v[1] + X[i, 2] * v[2] for i in ti.static(range(3))])
+
+
+@ti.func
+def mtv(X, v):
+    """X^T v of a 3x3 matrix and a 3-vector."""
+    return ti.Vector([X[0, i] * v[0] + X[1, i] * v[1] + X[2, i] * v[2] for i in ti.static(range(3))])
+
 
 @ti.func
 def skew(v):
@@ -17,33 +46,33 @@ def skew(v):
 @ti.func
 def motion_to_child(E, r, w, v):
     """X m for a motion vector (w, v) given in the parent frame."""
-    return E @ w, E @ (v - r.cross(w))
+    return mv(E, w), mv(E, v - r.cross(w))
 
 
 @ti.func
 def force_to_parent(E, r, n, f):
     """X^T f for a force (n, f) given in the child frame; returns it in the parent frame."""
-    fp = E.transpose() @ f
-    return E.transpose() @ n + r.cross(fp), fp
+    fp = mtv(E, f)
+    return mtv(E, n) + r.cross(fp), fp
 
 
 @ti.func
 def inertia_to_parent(E, r, A, B, C):
     """X^T I X for a spatial inertia given in the child frame; returns the blocks in the parent frame."""
-    Et = E.transpose()
-    A1 = Et @ A @ E
-    B1 = Et @ B @ E
-    C1 = Et @ C @ E
+    A1 = mm(mtm(E, A), E)
+    B1 = mm(mtm(E, B), E)
+    C1 = mm(mtm(E, C), E)
     rx = skew(r)
-    Ap = A1 + rx @ B1.transpose() - B1 @ rx - rx @ C1 @ rx
-    Bp = B1 + rx @ C1
+    rC = mm(rx, C1)
+    Ap = A1 + mm(rx, B1.transpose()) - mm(B1, rx) - mm(rC, rx)
+    Bp = B1 + rC
     return Ap, Bp, C1
 
 
 @ti.func
 def inertia_mul(A, B, C, w, v):
     """I (w, v) -> (moment, force)."""
-    return A @ w + B @ v, B.transpose() @ w + C @ v
+    return mv(A, w) + mv(B, v), mtv(B, w) + mv(C, v)
 
 
 @ti.func
@@ -62,7 +91,7 @@ def cross_motion(w, v, a, b):
 def rigid_inertia(mass, com, Ic):
     """Spatial inertia blocks about the body origin of a rigid body (mass, COM, inertia about COM)."""
     cx = skew(com)
-    A = Ic - mass * (cx @ cx)
+    A = Ic - mass * mm(cx, cx)
     B = mass * cx
     C = mass * ti.Matrix.identity(float, 3)
     return A, B, C
@@ -72,7 +101,7 @@ def rigid_inertia(mass, com, Ic):
 def axis_angle(axis, angle):
     """Rotation matrix of ``angle`` about unit ``axis`` (Rodrigues)."""
     K = skew(axis)
-    return ti.Matrix.identity(float, 3) + ti.sin(angle) * K + (1.0 - ti.cos(angle)) * (K @ K)
+    return ti.Matrix.identity(float, 3) + ti.sin(angle) * K + (1.0 - ti.cos(angle)) * mm(K, K)
 
 
 @ti.func
@@ -89,9 +118,9 @@ def quat_to_mat(w, x, y, z):
 def solve_spd6(A, B, C, ra, rl):
     """Solve [[A, B], [B^T, C]] (xa, xl) = (ra, rl) for a symmetric positive definite 6x6 by Schur complement."""
     Ci = C.inverse()
-    S = A - B @ Ci @ B.transpose()
-    xa = S.inverse() @ (ra - B @ (Ci @ rl))
-    xl = Ci @ (rl - B.transpose() @ xa)
+    S = A - mm(mm(B, Ci), B.transpose())
+    xa = mv(S.inverse(), ra - mv(B, mv(Ci, rl)))
+    xl = mv(Ci, rl - mtv(B, xa))
     return xa, xl
 
 
