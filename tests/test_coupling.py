@@ -1,5 +1,6 @@
 """Body-water coupling through the engine: hydrostatics, rest, terminal velocity, waves, long random swims."""
 import numpy as np
+import pytest
 import torch
 
 from taichi_swim.envs.swim import bilinear
@@ -15,9 +16,9 @@ BOX = (0.4, 0.4, 0.2)
 PARAMS = SimParams(position_control=False, floor=True, self_collision=False)
 
 
-def box_sim(density, mode="grid", size=BOX, num_envs=2):
+def box_sim(density, mode="grid", size=BOX, num_envs=2, resolution=16):
     spec = chain_spec([], floating=True, root_box=(density * np.prod(size), size), root_pos=(0, 0, 2.0))
-    water = WaterConfig(mode=mode, resolution=16, dt=PARAMS.dt, refresh_every=5)
+    water = WaterConfig(mode=mode, resolution=resolution, dt=PARAMS.dt, refresh_every=5)
     sim = pool.acquire(spec, PARAMS, num_envs, 11, water)
     sim.model.reload_inertia(spec)
     return sim, spec
@@ -64,17 +65,23 @@ def test_half_density_box_floats_at_half_depth_and_is_stable():
     assert tilt < 0.05                       # from 0.15 rad: the tilted start rights itself (stable)
 
 
-def test_body_at_rest_in_still_water_stays_at_rest():
-    sim, _ = box_sim(500.0)
+@pytest.mark.parametrize("resolution", [16, 32, 64])
+def test_body_at_rest_in_still_water_stays_at_rest(resolution):
+    # 32 and 64 cells per side: 0.25 and 0.125 m cells, smaller than the 0.4 m box (a displacement measured
+    # against the surface that already holds it made this grow to ~1e3 J of waves within 10 s)
+    sim, _ = box_sim(500.0, resolution=resolution)
     z_eq = 2.0 - (500 / RHO_W - 0.5) * BOX[2]
     place(sim, z_eq)
     q0 = sim.get_q(0).copy()
+    e0 = sim.fluid.wave_energy(0)          # the settled surface, raised by the displaced volume / pool area
     heights = advance(sim, 10.0, lambda s: s.get_q(0)[0, 2])
     drift = np.abs(np.array(heights) - q0[0, 2]).max()
     horizontal = np.abs(sim.get_q(0)[:, :2] - q0[:, :2]).max()
     eta = np.abs(sim.fluid.eta_numpy(0)).max()
-    print(f"at rest for 10 s: vertical drift {drift * 1e3:.3f} mm, horizontal {horizontal * 1e3:.3f} mm, max |eta| {eta:.2e} m")
-    assert drift < 2e-3 and horizontal < 1e-4 and eta < 1e-3
+    growth = (sim.fluid.wave_energy(0) / e0).max()
+    print(f"{resolution}^2, at rest for 10 s: vertical drift {drift * 1e3:.3f} mm, horizontal {horizontal * 1e3:.3f} mm,"
+          f" max |eta| {eta:.2e} m, wave energy x{growth:.4f}")
+    assert drift < 2e-3 and horizontal < 1e-4 and eta < 1e-3 and growth < 1.01
 
 
 def test_sinking_box_reaches_linear_drag_terminal_velocity():

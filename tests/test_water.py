@@ -535,6 +535,38 @@ def test_still_grid_equals_flat_and_deposits_match(probes):
     np.testing.assert_allclose(w.imp_v.to_numpy()[0].sum(), -drag[:, 1].sum() * dtr, rtol=1e-12)
 
 
+def test_buoyancy_response_to_the_surface_is_the_transpose_of_the_displacement(probes):
+    # dF_z / d eta_i = -rho g A_cell d disp_i / d z: the buoyancy's work on the body and the source's work on the
+    # waves cancel, so the coupling cannot pump energy into body + water (it did when disp depended on eta)
+    p = probes["grid"]
+    w = p.w
+    c = np.array([[0.31, -0.17, 2.03], [-1.1, 0.6, 1.95]])       # both cut the surface; sub-boxes span cells
+    rot = np.array([rot_x(0.2), random_rotations(np.random.default_rng(14), 1)[0]])
+    half = (0.2, 0.3, 0.1)
+    h = 1e-6
+
+    def deposit(dz):
+        w.reset()
+        w.clear_sources(0)
+        p(c + [0, 0, dz], rot=rot, half=half, deposit=True)
+        return w.disp.to_numpy()[0, 0]
+
+    ddisp_dz = (deposit(h) - deposit(-h)) / (2 * h)
+    cells = np.argwhere(np.abs(ddisp_dz) > 0)
+    assert len(cells) > 12                                        # the boxes cover many 0.25 m cells
+    dF = np.zeros_like(ddisp_dz)
+    for i, j in cells:
+        fz = []
+        for sign in (1, -1):
+            eta = np.zeros((1, w.R, w.R))
+            eta[0, i, j] = sign * h
+            w.set_state(0, eta)
+            fz.append(p(c, rot=rot, half=half)[0][:, 2].sum())
+        dF[i, j] = (fz[0] - fz[1]) / (2 * h)
+    w.reset()
+    np.testing.assert_allclose(dF, -RHO * G * w.cell_area * ddisp_dz, rtol=1e-6, atol=1e-6 * np.abs(dF).max())
+
+
 def test_wave_surface_lifts_the_box(probes):
     w = probes["grid"].w
     eta = np.zeros((1, w.R, w.R))

@@ -20,9 +20,9 @@ Time stepping (per substep of length dts = dt / substeps), a damped symplectic E
 non-increasing). Stable for c dts / dx < 1/sqrt(2), c = sqrt(g depth); ``check_dt`` demands <= 0.5.
 
 Coupling sources (per public slot t, written by the body's ``box_wrench`` on fluid-refresh steps):
-``disp[t]`` is the water depth displaced by the body (m, submerged volume / cell area) and ``imp_u[t]``,
-``imp_v[t]`` the horizontal drag reaction impulses on the faces (N s). ``disp_in`` is the displacement already
-contained in eta, so the water volume sum((eta - disp_in) A) is conserved to round-off. On steps that are not
+``disp[t]`` is the water depth displaced by the body (m, its volume below the still level / cell area) and
+``imp_u[t]``, ``imp_v[t]`` the horizontal drag reaction impulses on the faces (N s). ``disp_in`` is the displacement
+already contained in eta, so the water volume sum((eta - disp_in) A) is conserved to round-off. On steps that are not
 refresh steps the sources are held (``hold_sources``: disp[t] = disp_in, no impulse), matching the held fluid
 forces on the body.
 
@@ -652,14 +652,15 @@ class WaterGrid:
         offs = ti.static([(2 * a + 1 - n, 2 * b + 1 - n, 2 * c + 1 - n)
                           for a in range(n) for b in range(n) for c in range(n)])
         s0, gx, gy = self._surface_plane(t, e, center[0], center[1])
-        # depth below the local surface plane of the point center + rot @ o is dz0 + m . o
+        # depth below the local surface plane of the point center + rot @ o is dz0 + m . o (face drag fractions)
         dz0 = s0 - center[2]
         m = ti.Vector([gx * rot[0, k] + gy * rot[1, k] - rot[2, k] for k in ti.static(range(3))])
         ext_box = ti.abs(rot[2, 0]) * half[0] + ti.abs(rot[2, 1]) * half[1] + ti.abs(rot[2, 2]) * half[2]
         sh = half / n
-        msh = m * sh
-        fr = ti.Vector([self._fraction(dz0 + msh[0] * a + msh[1] * b + msh[2] * c, ext_box / n)
-                        for a, b, c in offs])                              # sub-box fractions
+        subs = [center + ti.Vector([rot[d, 0] * (a * sh[0]) + rot[d, 1] * (b * sh[1]) + rot[d, 2] * (c * sh[2])
+                                    for d in ti.static(range(3))]) for a, b, c in offs]     # sub-box centres
+        # sub-box fractions against the surface sampled at each sub-box centre
+        fr = ti.Vector([self._fraction(self.surface_height(t, e, p[0], p[1]) - p[2], ext_box / n) for p in subs])
         w = fr.sum()
         wo = ti.Vector([fr.dot(ti.Vector([float(o[d]) for o in offs])) * sh[d] for d in ti.static(range(3))])
         vsub = 8.0 * sh[0] * sh[1] * sh[2]
@@ -683,8 +684,10 @@ class WaterGrid:
         force = fd + ti.Vector([0.0, 0.0, fb * w])
         torque = td[0] + td[1] + td[2] + r.cross(fd) + ti.Vector([arm[1], -arm[0], 0.0])
         if ti.static(deposit and self.has_grid):
+            for p in ti.static(subs):       # volume below the still level, at the points the surface is sampled
+                self._splat(self.disp, t, e, p[0], p[1], 0.5, 0.5, self.R, self.R,
+                            vsub / self.cell_area * self._fraction(self.config.depth - p[2], ext_box / n))
             x, y = center[0], center[1]
-            self._splat(self.disp, t, e, x, y, 0.5, 0.5, self.R, self.R, vsub * w / self.cell_area)
             self._splat(self.imp_u, t, e, x, y, 0.0, 0.5, self.R + 1, self.R, -fd[0] * self.dt_refresh)
             self._splat(self.imp_v, t, e, x, y, 0.5, 0.0, self.R, self.R + 1, -fd[1] * self.dt_refresh)
         return force, torque
@@ -697,11 +700,9 @@ class WaterGrid:
         velocity of the point ``origin`` (3,) m, omega (3,) rad/s; all world frame. A point p moves with
         v_origin + omega x (p - origin). Returns (force (3,) N, torque (3,) N m about ``origin``).
 
-        Local surface: the bilinear surface under the box centre and its slope, i.e. the plane z = s0 + grad s . dxy
-        (exact for still water; one 4-cell stencil per box keeps the unrolled code small).
         Buoyancy: per sub-box (buoyancy_cells^3) rho g V_sub frac up at the sub-box centre, frac measured between the
-        sub-box's lowest and highest corner against the local surface at its centre (the assignment's rule per
-        sub-box; lowering the point of a vertical force would not change its torque).
+        sub-box's lowest and highest corner against the surface (bilinear eta) sampled at the sub-box centre (the
+        assignment's rule per sub-box; lowering the point of a vertical force would not change its torque).
         Drag, per face (outward normal n, area A) at the face centre: v_rel = point velocity - (water velocity at
         the box centre, 0); if n.v_rel > 0, linear F = -drag_coef (n.v_rel / |v_rel|) A frac v_rel or quadratic
         F = -1/2 rho C_d A frac (n.v_rel) v_rel. frac: the box's submerged fraction (drag_fraction "box") or that
@@ -709,9 +710,16 @@ class WaterGrid:
         Kinks (continuous, derivative jumps): n.v_rel = 0, a box axis exactly horizontal (|R_zk| in the corner
         heights), the submerged-height clamps when smoothing = 0. A box spinning about its own centre gets no drag
         torque (its face centres move tangentially); rotation about a joint is damped.
-        Deposits (grid mode, atomic adds, after clear_sources): submerged volume / cell area into disp[t] and the
-        drag reaction -F_xy dt refresh_every into imp_u[t], imp_v[t], splatted bilinearly at the box centre (the
-        share landing on wall faces goes into the wall).
+        Deposits (grid mode, atomic adds, after clear_sources): per sub-box its volume below the STILL level
+        z = depth / cell area into disp[t], splatted bilinearly at the sub-box centre (the transpose of the surface
+        sampling); the drag reaction -F_xy dt refresh_every into imp_u[t], imp_v[t], splatted bilinearly at the box
+        centre (the share landing on wall faces goes into the wall).
+        Why the still level: eta already contains the body's own displacement (disp_in), so a displacement measured
+        against eta feeds back on itself with gain ~ (sub-box area / cell area) per refresh, which grows without
+        bound in cells smaller than the box. Measured against the still level the source depends on the body
+        alone, and with sampling = splat^T the buoyancy's work on the body equals minus the work of the source on
+        the waves (rho g eta dV): the coupling exchanges energy without creating it (linear theory's radiation
+        from the body's motion; the diffraction of passing waves by the body is not modelled).
         """
         return self._wrench(t, e, center, rot, half, v_origin, omega, origin, True)
 
