@@ -5,7 +5,8 @@
 Grid: steps/s of all envs together (multiply by envs for env-steps/s) for 64 and 256 envs at resolutions 32 and 64,
   fast-1: one ``step_all_fast`` launch per step; fast-10: one launch for the 10 steps of a control step (how the
   engine's fused kernel calls ``step_env``); diff: the differentiable kernels (``step``); grad: ``step_grad``.
-box_wrench: one launch over (env, box) for 16 boxes per env, with and without deposits, flat and grid (48).
+box_wrench: one launch over (env, box) for 16 boxes per env, with and without deposits, flat and grid (the default
+  resolution, 32).
 """
 import argparse
 import time
@@ -119,7 +120,8 @@ def main():
             r = bench_grid(envs, res, args.seconds)
             cells = " ".join(f"{r[k][0]:9.0f} ({r[k][1]:4.1f})" for k in ("fast-1", "fast-10", "diff", "grad"))
             print(f"{envs:5d} {res:4d} | {cells}")
-    print("box_wrench, 16 boxes per env: us per launch, ns per box (compile s)")
+    from taichi_swim.kernels.water import WaterConfig
+    print(f"box_wrench, 16 boxes per env, grid {WaterConfig().resolution}: us per launch, ns per box (compile s)")
     for mode in ("flat", "grid"):
         for envs in (64, 256):
             for name, (us, ns, comp) in bench_wrench(envs, mode, args.seconds).items():

@@ -16,7 +16,7 @@ BOX = (0.4, 0.4, 0.2)
 PARAMS = SimParams(position_control=False, floor=True, self_collision=False)
 
 
-def box_sim(density, mode="grid", size=BOX, num_envs=2, resolution=16):
+def box_sim(density, mode="grid", size=BOX, num_envs=2, resolution=32):
     spec = chain_spec([], floating=True, root_box=(density * np.prod(size), size), root_pos=(0, 0, 2.0))
     water = WaterConfig(mode=mode, resolution=resolution, dt=PARAMS.dt, refresh_every=5)
     sim = pool.acquire(spec, PARAMS, num_envs, 11, water)
@@ -107,7 +107,7 @@ def test_dropped_box_makes_waves_that_reach_the_walls_and_waves_move_a_floating_
     z_eq = 2.0 - (500 / RHO_W - 0.5) * BOX[2]
     place(sim, z_eq)
     eta = sim.fluid.eta_numpy(0)
-    x = -4 + (np.arange(16) + 0.5) * 0.5
+    x = -4 + (np.arange(sim.fluid.R) + 0.5) * sim.fluid.dx
     eta[1] = 0.05 * np.exp(-((x[:, None] + 2.0) ** 2 + x[None, :] ** 2) / 0.3)
     di = np.zeros_like(eta)
     di[:] = sim.fluid.disp_in.to_numpy()[0]
@@ -120,7 +120,7 @@ def test_dropped_box_makes_waves_that_reach_the_walls_and_waves_move_a_floating_
 
 def test_sixty_seconds_of_random_max_torque_swimming_stays_finite():
     from taichi_swim.envs.swim import SwimVectorEnv
-    env = SwimVectorEnv(2, water="grid", grid_resolution=16, control_mode="torque", episode_length=60 * 48)
+    env = SwimVectorEnv(2, water="grid", control_mode="torque", episode_length=60 * 48)
     env.reset(seed=0)
     rng = np.random.default_rng(0)
     blown = 0

@@ -56,8 +56,8 @@ class SwimConfig:
     """control steps per episode (then truncated)"""
     water: str = "grid"
     """'grid' (simulated free surface) or 'flat' (the assignment's plane)"""
-    grid_resolution: int = 16
-    """water cells per side in grid mode (16 = 0.5 m cells; finer grids make a floating box unstable, see README)"""
+    grid_resolution: int = 32
+    """water cells per side in grid mode (32 = 0.25 m cells; chosen by measurement, see README)"""
     water_damping: float = 0.2
     """wave damping rate [1/s]"""
     drag_coef: float = 300.0

@@ -51,7 +51,7 @@ class WaterConfig:
     """Water and fluid-force settings (SI units). Defaults are the assignment's pool."""
 
     mode: str = "grid"            #: "grid": simulated height field; "flat": the assignment's fixed plane z = depth
-    resolution: int = 48          #: cells per side (16 .. 128)
+    resolution: int = 32          #: cells per side (16 .. 128); 32 = 0.25 m cells over the 8 m pool
     extent: float = 8.0           #: m, side of the square pool centred at the origin
     depth: float = 2.0            #: m, still-water depth (surface z = depth, floor z = 0)
     damping: float = 0.2          #: 1/s, velocity damping rate (wave energy decays about like exp(-damping t))
