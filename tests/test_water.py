@@ -578,6 +578,40 @@ def test_wave_surface_lifts_the_box(probes):
     w.reset()
 
 
+def test_deposit_gradient_matches_finite_differences():
+    # reverse mode of the sub-box displacement splat: d(sum W disp) / d(box centre), float64 central differences
+    w = grid(water(mode="grid", resolution=32), 1, 2, requires_grad=True)
+    p = Probe(w)
+    rng = np.random.default_rng(15)
+    n = NB
+    args = dict(rot=random_rotations(rng, n), half=rng.uniform(0.05, 0.2, size=(n, 3)))
+    c = np.c_[rng.uniform(-3, 3, size=(n, 2)), 2.0 + rng.uniform(-0.05, 0.05, n)]
+    weight = rng.uniform(0.5, 1.5, size=(w.R, w.R))
+
+    def loss(cc):
+        w.clear_sources(0)
+        p(cc, deposit=True, **args)
+        return float((w.disp.to_numpy()[0, 0] * weight).sum())
+
+    loss(c)
+    w.zero_grads()
+    w.disp.grad.from_numpy(np.broadcast_to(weight, (2, 1, w.R, w.R)).copy())
+    p.f.grad.fill(0.0)
+    p.tq.grad.fill(0.0)
+    p.c.grad.fill(0.0)
+    p._deposit.grad()
+    ad = p.c.grad.to_numpy()[:n]
+    h = 1e-6
+    fd = np.zeros((n, 3))
+    for b in range(n):
+        for d in range(3):
+            dc = np.zeros((n, 3))
+            dc[b, d] = h
+            fd[b, d] = (loss(c + dc) - loss(c - dc)) / (2 * h)
+    assert np.abs(fd[:, 2]).min() > 1e-3                  # every box cuts the still level
+    np.testing.assert_allclose(ad, fd, rtol=1e-6, atol=1e-7 * np.abs(fd).max())
+
+
 def test_box_wrench_gradient_matches_finite_differences(probes):
     p = probes["grid"]
     w = p.w
