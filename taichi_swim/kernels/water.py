@@ -706,7 +706,7 @@ class WaterGrid:
         Drag, per face (outward normal n, area A) at the face centre: v_rel = point velocity - (water velocity at
         the box centre, 0); if n.v_rel > 0, linear F = -drag_coef (n.v_rel / |v_rel|) A frac v_rel or quadratic
         F = -1/2 rho C_d A frac (n.v_rel) v_rel. frac: the box's submerged fraction (drag_fraction "box") or that
-        of the half box next to the face ("face").
+        of the half box next to the face against the bilinear surface's tangent plane at the box centre ("face").
         Kinks (continuous, derivative jumps): n.v_rel = 0, a box axis exactly horizontal (|R_zk| in the corner
         heights), the submerged-height clamps when smoothing = 0. A box spinning about its own centre gets no drag
         torque (its face centres move tangentially); rotation about a joint is damped.
