@@ -360,10 +360,11 @@ class SwimVectorEnv(VectorEnv):
         self._dstate = [x.detach() for x in self._dstate]
         self._dtargets = self._dtargets.detach()
 
-    def diff_step(self, actions: torch.Tensor):
+    def diff_step(self, actions: torch.Tensor, dtype: torch.dtype = torch.float32):
         """Differentiable control step: actions (N, nj) torch -> (obs, reward, terminated, truncated, info).
 
-        obs (N, obs_dim) and reward (N,) carry autograd graphs back to the actions and earlier states.
+        obs (N, obs_dim) and reward (N,) carry autograd graphs back to the actions and earlier states; they are
+        returned as ``dtype`` (float32 for policies; torch.float64 keeps a float64 simulation's precision).
         Finished envs are reset (their graph is cut) and ``info["final_obs"]`` holds their last observation.
         """
         if getattr(self, "_dstate", None) is None:
@@ -404,7 +405,7 @@ class SwimVectorEnv(VectorEnv):
                             for x, f in zip(self._dstate, fresh)]
             self._dtargets = torch.where(mask[:, None], torch.zeros_like(targets), targets)
             obs = torch.where(mask[:, None], fresh_obs.to(obs.dtype), obs)
-        return obs.float(), reward.float(), terminated, truncated, info
+        return obs.to(dtype), reward.to(dtype), terminated, truncated, info
 
     # ------------------------------------------------------------------ rendering
     def render(self):

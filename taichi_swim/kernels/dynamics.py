@@ -15,6 +15,11 @@ from .articulation import Model
 from .spatial import (axis_angle, cross_force, cross_motion, force_to_parent, inertia_mul, inertia_to_parent, mm,
                       motion_to_child, mtv, mv, quat_to_mat, rigid_inertia, sigmoid, softplus, solve_spd6)
 
+# Corners farther than this many contact widths above the floor are skipped: the softplus force there is
+# ~exp(-30) of the width times the stiffness (1e-12 N), so skipping is continuous to round-off. (At 10 widths
+# the ~1e-3 N jump showed in finite differences of contact rollouts.)
+CONTACT_CUTOFF_WIDTHS = 30.0
+
 
 @ti.data_oriented
 class Simulator:
@@ -144,7 +149,7 @@ class Simulator:
         sign = ti.Vector([float(k & 1), float((k >> 1) & 1), float((k >> 2) & 1)]) * 2.0 - 1.0
         corner = self.pw[e, b] + mv(self.Rw[e, b], m.geom_pos[g] + mv(m.geom_rot[g], sign * m.geom_half[g]))
         pen = m.params.floor_height - corner[2]
-        if pen > -10.0 * m.params.contact_width:
+        if pen > -CONTACT_CUTOFF_WIDTHS * m.params.contact_width:
             vel = self._point_velocity(e, b, corner)
             depth = softplus(pen, m.params.contact_width)
             fn = ti.max(m.params.contact_stiffness * depth
@@ -368,7 +373,8 @@ class Simulator:
                 for g in range(m.ng):
                     b = m.geom_body[g]
                     centre = self.pw[e, b] + mv(self.Rw[e, b], m.geom_pos[g])
-                    if centre[2] - m.geom_half[g].norm() < m.params.floor_height + 10.0 * m.params.contact_width:
+                    reach = m.geom_half[g].norm() + CONTACT_CUTOFF_WIDTHS * m.params.contact_width
+                    if centre[2] - reach < m.params.floor_height:
                         for k in range(8):
                             self._floor_contact_corner(e, g, k)
             if ti.static(m.has_pairs):
