@@ -99,10 +99,11 @@ class Rollout:
         return loss
 
     def launches_per_control_step(self) -> tuple[int, int]:
-        """Kernel launches of one control step: (forward, backward) (backward: refill + recompute + adjoints)."""
+        """Kernel launches of one control step: (forward, backward) (backward: refill + per step a fast recompute,
+        two gradient-zeroing kernels and the adjoints)."""
         sim, steps = self.sim, self.stepper.steps
         diff = sum(len(sim.step_launches(t)) for t in range(steps))
-        return 3 * steps, 3 * steps + 2 * diff
+        return 3 * steps, 3 * steps + (3 + 2) * steps + diff
 
 
 def empty_launch_us() -> float:
@@ -178,7 +179,8 @@ def main():
           "simulator's Taichi fields with gradients, independent of H)")
 
     print(f"\nwhat the backward does per control step: refill the 10-step window with the fast kernels, then per "
-          f"simulation step recompute it with one kernel per stage and tree level and run each kernel's adjoint. "
+          f"simulation step recompute its intermediates (3 fast kernels) and run the adjoints of its differentiable "
+          f"launches (one kernel per stage and tree level). "
           f"Empty kernel launch here: {launch_us:.0f} us.")
     longest = {water: (h, f, b, nf, nb) for water, h, f, b, _, _, nf, nb in results}   # the largest H of each
     for water, (h, f, b, nf, nb) in longest.items():

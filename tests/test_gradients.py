@@ -1,12 +1,11 @@
 """Reverse-mode gradients through body, contacts and water against central finite differences (float64).
 
-One compiled configuration for the whole file (a floating box with a two-link arm, floor contact, grid water):
-compiling Taichi's adjoint kernels is the expensive part. Known kinks (limit activation, contact onset, the
+Two compiled configurations (compiling Taichi's adjoint kernels is the expensive part, ~1-3 min each): a floating
+box with a two-link arm, floor contact and grid water, driven through ``control_step``; and the 23-DoF humanoid
+task env through ``diff_step`` (its reward, head height and forward displacement). Known kinks (limit activation, contact onset, the
 submerged-fraction clamps) are avoided by the chosen states: the body stays in contact or out of it for the
 whole horizon, away from joint limits and fully submerged.
 """
-import os
-
 import numpy as np
 import pytest
 import torch
@@ -19,11 +18,6 @@ from taichi_swim.kernels.water import WaterConfig
 from models import chain_spec
 
 N = 2
-
-# Taichi 1.7 needs many minutes (on 2 cores) to compile the adjoints of the articulated-body kernels, more
-# than CI's budget: run these with TAICHI_SWIM_GRADCHECK=1 (the kernels then stay in the offline cache).
-pytestmark = pytest.mark.skipif(os.environ.get("TAICHI_SWIM_GRADCHECK") != "1",
-                                reason="adjoint compilation takes too long for CI; set TAICHI_SWIM_GRADCHECK=1")
 
 
 @pytest.fixture(scope="module")

@@ -3,8 +3,8 @@
 A control step maps (state, control, parameters) to the next state through ``steps`` simulation steps.
 ``ControlStep`` is a ``torch.autograd.Function`` around it: forward runs the fast kernels and keeps only its
 inputs (the state at the control-step boundary: checkpointing, memory O(H · state)); backward restores them,
-recomputes the control step through the differentiable kernels (one kernel per stage and tree level) and runs
-Taichi's adjoint kernels in reverse. Chaining ``ControlStep`` over H steps is a differentiable rollout;
+refills the control step's slots with the fast kernels and, step by step in reverse, recomputes the step's
+intermediates and runs the adjoints of the differentiable kernels (one kernel per stage and tree level). Chaining ``ControlStep`` over H steps is a differentiable rollout;
 torch's autograd takes care of the time axis across control steps.
 
 Known non-differentiable points (the gradient is that of one side): a joint entering its limit, the floor

@@ -58,7 +58,6 @@ class Simulator:
         self.pn, self.pf = vec(), vec()
         self.Uw, self.Uv, self.D, self.u = vec(), vec(), sca(), sca()
         self.tauj, self.arm = sca(), sca()          # joint torque and implicit joint inertia from _joint_torque
-        self.JA, self.JB, self.JC, self.jn, self.jf = mat(), mat(), mat(), vec(), vec()   # projected I^a, p^a
         self.aw, self.av = vec(), vec()
         self.ext_f, self.ext_t = vec(), vec()      # world force and torque about the body origin (contacts)
         self.fl_f, self.fl_t = vec(), vec()        # fluid accumulators of the current refresh
@@ -264,8 +263,10 @@ class Simulator:
             self.arm[e, b] = arm
 
     @ti.func
-    def _aba_project_body(self, e, b):
-        """Leaves-to-root pass, part 1, body b > 0: project its joint out of its articulated inertia."""
+    def _aba_body(self, e, b):
+        """Leaves-to-root pass, body b > 0: project its joint out of its articulated inertia and add the projected
+        inertia and bias force to its parent. Reads only body b's entries, writes only its parent's (and its own
+        U, D, u), so one kernel can run a whole tree level and stay differentiable."""
         sw, sv = self._joint_subspace(b)
         A, B, C = self.IA[e, b], self.IB[e, b], self.IC[e, b]
         Uw, Uv = inertia_mul(A, B, C, sw, sv)
@@ -278,19 +279,12 @@ class Simulator:
         Aa = A - Uw.outer_product(Uw) / D
         Ba = B - Uw.outer_product(Uv) / D
         Ca = C - Uv.outer_product(Uv) / D
-        self.JA[e, b] = Aa
-        self.JB[e, b] = Ba
-        self.JC[e, b] = Ca
         bn, bf = inertia_mul(Aa, Ba, Ca, self.cw[e, b], self.cv[e, b])
-        self.jn[e, b] = self.pn[e, b] + bn + Uw * (u / D)
-        self.jf[e, b] = self.pf[e, b] + bf + Uv * (u / D)
-
-    @ti.func
-    def _aba_to_parent_body(self, e, b):
-        """Leaves-to-root pass, part 2: add body b's projected inertia and bias force to its parent."""
+        jn = self.pn[e, b] + bn + Uw * (u / D)
+        jf = self.pf[e, b] + bf + Uv * (u / D)
         E, r = self.E[e, b], self.r[e, b]
-        Ap, Bp, Cp = inertia_to_parent(E, r, self.JA[e, b], self.JB[e, b], self.JC[e, b])
-        n_p, f_p = force_to_parent(E, r, self.jn[e, b], self.jf[e, b])
+        Ap, Bp, Cp = inertia_to_parent(E, r, Aa, Ba, Ca)
+        n_p, f_p = force_to_parent(E, r, jn, jf)
         p = self.model.parent[b]
         self.IA[e, p] += Ap
         self.IB[e, p] += Bp
@@ -395,8 +389,7 @@ class Simulator:
                 self._fluid_commit(t, e, b)
                 self._aba_init(t, e, b)
             for i in range(m.nb - 1):
-                self._aba_project_body(e, m.nb - 1 - i)
-                self._aba_to_parent_body(e, m.nb - 1 - i)
+                self._aba_body(e, m.nb - 1 - i)
 
     @ti.kernel
     def _fast_accelerations_integrate(self, t: ti.i32):
@@ -477,14 +470,9 @@ class Simulator:
             self._aba_init(t, e, b)
 
     @ti.kernel
-    def k_aba_project_level(self, level: ti.i32, count: ti.i32):
+    def k_aba_level(self, level: ti.i32, count: ti.i32):
         for e, i in ti.ndrange(self.N, count):
-            self._aba_project_body(e, self.model.level_body[level, i])
-
-    @ti.kernel
-    def k_aba_to_parent_level(self, level: ti.i32, count: ti.i32):
-        for e, i in ti.ndrange(self.N, count):
-            self._aba_to_parent_body(e, self.model.level_body[level, i])
+            self._aba_body(e, self.model.level_body[level, i])
 
     @ti.kernel
     def k_aba_root(self):
@@ -519,8 +507,7 @@ class Simulator:
             launches.append((self.k_fluid, (t,)))
         launches.append((self.k_aba_init, (t,)))
         for d in range(m.num_levels - 1, 0, -1):
-            launches.append((self.k_aba_project_level, (d, len(m.levels[d]))))
-            launches.append((self.k_aba_to_parent_level, (d, len(m.levels[d]))))
+            launches.append((self.k_aba_level, (d, len(m.levels[d]))))
         launches.append((self.k_aba_root, ()))
         for d in range(1, m.num_levels):
             launches.append((self.k_aba_acc_level, (d, len(m.levels[d]))))
@@ -548,24 +535,23 @@ class Simulator:
 
     def _intermediate_vector_fields(self):
         return [self.r, self.pw, self.w, self.v, self.cw, self.cv, self.pn, self.pf, self.Uw, self.Uv, self.aw,
-                self.av, self.ext_f, self.ext_t, self.fl_f, self.fl_t, self.jn, self.jf]
+                self.av, self.ext_f, self.ext_t, self.fl_f, self.fl_t]
 
     def _intermediate_matrix_fields(self):
-        return [self.E, self.Rw, self.IA, self.IB, self.IC, self.JA, self.JB, self.JC]
+        return [self.E, self.Rw, self.IA, self.IB, self.IC]
 
     def backward_step(self, t: int) -> None:
-        """Reverse-mode through step t: recompute its intermediates from slot t, then run the adjoints.
+        """Reverse-mode through step t: recompute its intermediates from slot t (fast path), then run the adjoints
+        of the differentiable launches.
 
         Gradients w.r.t. slot t+1 (``q.grad[t+1]`` ...) must be set; they are propagated into slot t,
         the control fields and the model parameters (accumulated).
         """
-        launches = self.step_launches(t)
-        for kernel, args in launches:
-            kernel(*args)
+        self._fast_steps(t, 1)          # the fast kernels leave every intermediate as the launches below do
         self._zero_intermediate_grads()
         if self.fluid is not None and self.fluid.has_grid:
             self.fluid.zero_intermediate_grads()
-        for kernel, args in reversed(launches):
+        for kernel, args in reversed(self.step_launches(t)):
             kernel.grad(*args)
 
     @ti.kernel
