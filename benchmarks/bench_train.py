@@ -1,22 +1,29 @@
-"""PPO against hybrid (SHAC pretraining, then PPO) on ``taichi_swim/HumanoidFloat-v0`` at equal wall-clock budgets.
+"""Head above water against wall clock and env steps on ``taichi_swim/HumanoidFloat-v0`` (PPO alone by default).
 
-Each (seed, algo) run is a subprocess ``python -m taichi_swim.train --algo A --seed S ...``, one after the other.
-The budget clock is the CLI's own ``wall_time`` (it starts when the run opens ``progress.csv``, after env
-construction). When the budget is up the run gets SIGINT, then SIGTERM, then SIGKILL. A run that is still going
-``--minutes`` + 10 min after its launch is killed as a time-out. The step budget (``--num-env-steps``) is
-``3 x minutes x --est-fps``, so the wall clock ends the run. ``--checkpoint-every`` is sized from ``--est-fps``
-to give about 10 periodic checkpoints. After each run every ``ckpt_*.pt`` (and ``final.pt`` if the run ended by
-itself) is evaluated deterministically in this process with ``evaluate_policy``. The table has the env steps and
-wall time of each checkpoint (from ``progress.csv``), its mean return and the fraction of steps with the head
-above water. A hybrid run that fails, or writes no checkpoint, is reported as ``hybrid: not available (reason)``.
+Each (seed, algo) run is a subprocess ``python -m taichi_swim.train --algo A --seed S ...`` with the CLI's own
+defaults (control mode, water, number of envs, PPO hyperparameters) unless flags here or ``--train-args`` override
+them; runs go one after the other. The budget clock is the CLI's own ``wall_time`` (it starts when the run opens
+``progress.csv``, after env construction and kernel compilation). When ``--minutes`` are up the run gets SIGINT,
+then SIGTERM, then SIGKILL. A run that is still going ``--minutes`` + 10 min after its launch is killed as a
+time-out. The step budget (``--num-env-steps``) is ``3 x minutes x --est-fps``, so the wall clock ends the run
+(the linear learning-rate decay therefore ends at 2/3 of its initial value). ``--checkpoint-every`` is sized from
+``--est-fps`` to give about ``--evaluations`` periodic checkpoints. After each run every ``ckpt_*.pt`` (and
+``final.pt`` if the run ended by itself) is evaluated deterministically in this process with ``evaluate_policy``
+on the env the run trained on (built from the checkpoint's settings). The table has the env steps and wall time of
+each checkpoint (from ``progress.csv``), its mean return and the fraction of steps with the head above water; the
+summary gives the training FPS and whether the goal (head above water >= 90 % within 15 min) was met. With
+``--algos ppo,hybrid`` it also compares env steps to PPO's final return. A run that fails, or writes no checkpoint,
+is reported as ``<algo>: not available (reason)``.
 
-    python benchmarks/bench_train.py [--quick] [--minutes 15] [--algos ppo,hybrid] [--seeds 1]
-                                     [--num-processes 64] [--water flat] [--out-dir /tmp/bench_train]
+    python benchmarks/bench_train.py [--quick] [--minutes 15] [--algos ppo] [--seeds 1] [--num-processes N]
+                                     [--water grid|flat] [--train-args "--using-torque-ctrl 0"]
+                                     [--out-dir /tmp/bench_train]
 """
 import argparse
 import csv
 import math
 import os
+import shlex
 import shutil
 import signal
 import subprocess
@@ -50,13 +57,16 @@ def last_line(path: Path) -> str:
 def train(algo: str, seed: int, args, run_dir: Path) -> str:
     """Run one training subprocess to its budget; returns what ended it."""
     budget = args.minutes * 60
-    iter_steps = args.num_processes * 64  # the CLI's default --num-steps 64
+    iter_steps = args.num_processes * args.num_steps
     steps = math.ceil(3 * budget * args.est_fps / iter_steps) * iter_steps
-    ckpt_every = max(1, round(budget * args.est_fps / iter_steps / 10))
-    cmd = [sys.executable, "-m", "taichi_swim.train", "--algo", algo, "--env-name", ENV, "--water", args.water,
-           "--num-processes", str(args.num_processes), "--num-env-steps", str(steps), "--seed", str(seed),
-           "--checkpoint-every", str(ckpt_every), "--eval-episodes", "0", "--save-dir", str(run_dir),
-           "--no-progress", "--no-tensorboard"]
+    ckpt_every = max(1, round(budget * args.est_fps / iter_steps / args.evaluations))
+    cmd = [sys.executable, "-m", "taichi_swim.train", "--algo", algo, "--env-name", ENV,
+           "--num-processes", str(args.num_processes), "--num-steps", str(args.num_steps),
+           "--num-env-steps", str(steps), "--seed", str(seed), "--checkpoint-every", str(ckpt_every),
+           "--eval-episodes", "0", "--save-dir", str(run_dir), "--no-progress", "--no-tensorboard"]
+    if args.water is not None:
+        cmd += ["--water", args.water]
+    cmd += shlex.split(args.train_args)
     if algo == "hybrid":
         pretrain = min(200_000, steps // 3) if args.pretrain_steps is None else args.pretrain_steps
         cmd += ["--pretrain-steps", str(pretrain)]
@@ -94,29 +104,69 @@ def train(algo: str, seed: int, args, run_dir: Path) -> str:
     return ended
 
 
-def evaluate_run(run_dir: Path, env, num_trajs: int, seed: int, budget: float) -> list[dict]:
+class EvalEnvs:
+    """Evaluation vector envs, one per distinct env configuration, built on first use and kept."""
+
+    def __init__(self, num_envs: int):
+        self.num_envs, self.envs = num_envs, {}
+
+    def get(self, env_name: str, kwargs: dict):
+        from taichi_swim.train.config import make_env
+
+        key = (env_name, tuple(sorted(kwargs.items())))
+        if key not in self.envs:
+            self.envs[key] = make_env(env_name, self.num_envs, kwargs)
+        return self.envs[key]
+
+    def close(self):
+        for env in self.envs.values():
+            env.close()
+
+
+def read_progress(run_dir: Path) -> list[dict]:
+    """Rows of a run's ``progress.csv`` (empty if there is none)."""
+    if not (run_dir / "progress.csv").exists():
+        return []
+    with open(run_dir / "progress.csv", newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def evaluate_run(run_dir: Path, envs: EvalEnvs, num_trajs: int, seed: int, budget: float) -> list[dict]:
     """Deterministic evaluation of every periodic checkpoint (and ``final.pt``) of one run that was written within
-    ``budget`` seconds of the run's wall clock."""
+    ``budget`` seconds of the run's wall clock, on the env configuration the run trained with."""
     from taichi_swim.evaluate import evaluate_policy, load_policy
     from taichi_swim.train.checkpoint import load_checkpoint
+    from taichi_swim.train.config import settings_from_saved
 
-    wall = {}
-    if (run_dir / "progress.csv").exists():
-        with open(run_dir / "progress.csv", newline="") as f:
-            wall = {int(r["iteration"]): float(r["wall_time"]) for r in csv.DictReader(f)}
+    wall = {int(r["iteration"]): float(r["wall_time"]) for r in read_progress(run_dir)}
     rows = []
     for path in sorted(run_dir.glob("ckpt_*.pt")) + [p for p in [run_dir / "final.pt"] if p.exists()]:
         payload = load_checkpoint(path)
         if wall.get(payload["iteration"], 0.0) > budget or (
                 path.stem == "final" and rows and rows[-1]["iteration"] == payload["iteration"]):
             continue
-        actor, normalizer, _ = load_policy(path)
+        actor, normalizer, config = load_policy(path)
+        settings = settings_from_saved(config)
+        env = envs.get(settings.run.env_name, settings.env_kwargs)
         result = evaluate_policy(env, actor, normalizer, num_trajs, deterministic=True, seed=seed + 10_000)
         phase = payload["trainer"].get("phase")
         rows.append(dict(checkpoint=path.stem + (f" [{phase}]" if phase else ""), iteration=payload["iteration"],
                          steps=payload["global_step"], wall=wall.get(payload["iteration"], math.nan),
-                         ret=result["return_mean"], head=result.get("head_above_water", math.nan)))
+                         ret=result["return_mean"], head=result.get("head_above_water", math.nan),
+                         height=result.get("head_height", math.nan)))
     return rows
+
+
+def throughput(run_dir: Path, budget: float) -> str:
+    """Training env steps per wall-clock second within the budget (rollouts and updates together)."""
+    rows = [r for r in read_progress(run_dir) if float(r["wall_time"]) <= budget]
+    if not rows:
+        return "no progress rows"
+    steps, wall = int(rows[-1]["env_steps"]) - int(rows[0]["env_steps"]), float(rows[-1]["wall_time"])
+    first = float(rows[0]["wall_time"])
+    fps = sorted(float(r["fps"]) for r in rows)
+    return (f"{int(rows[-1]['env_steps'])} env steps in {wall:.0f} s; {steps / max(wall - first, 1e-9):.0f} env "
+            f"steps/s overall (per-iteration fps median {fps[len(fps) // 2]:.0f}, range {fps[0]:.0f}-{fps[-1]:.0f})")
 
 
 def first_reaching(rows: list[dict], score: float) -> dict | None:
@@ -124,9 +174,12 @@ def first_reaching(rows: list[dict], score: float) -> dict | None:
     return next((r for r in rows if r["ret"] >= score), None)
 
 
-def report_goals(seed: int, results: dict, failures: dict) -> None:
-    """Print the head-above-water and the 5x-fewer-steps goals for one seed."""
-    print(f"\nseed {seed}, goal: head above water >= {GOAL_HEAD:.0%} of the episode within {GOAL_MINUTES:.0f} min")
+def report_goals(seed: int, results: dict, failures: dict, speeds: dict) -> None:
+    """Print the throughput, the head-above-water goal and (with ppo and hybrid) the 5x-fewer-steps goal."""
+    print(f"\nseed {seed}, training throughput")
+    for algo, speed in speeds.items():
+        print(f"  {algo}: {speed}")
+    print(f"seed {seed}, goal: head above water >= {GOAL_HEAD:.0%} of the episode within {GOAL_MINUTES:.0f} min")
     for algo, rows in results.items():
         hit = next((r for r in rows if r["head"] >= GOAL_HEAD and r["wall"] <= GOAL_MINUTES * 60), None)
         best = max(rows, key=lambda r: r["head"])
@@ -135,6 +188,8 @@ def report_goals(seed: int, results: dict, failures: dict) -> None:
                                f"no, best {best['head']:.1%} at {best['wall']:.0f} s ({best['checkpoint']})"))
     for algo, reason in failures.items():
         print(f"  {algo}: not available ({reason})")
+    if len(results) + len(failures) < 2:
+        return
     print(f"seed {seed}, goal: hybrid reaches PPO's final mean return with >= {GOAL_SPEEDUP:.0f}x fewer env steps")
     if "ppo" not in results:
         print("  not evaluated: " + (f"ppo: not available ({failures['ppo']})" if "ppo" in failures
@@ -157,17 +212,24 @@ def report_goals(seed: int, results: dict, failures: dict) -> None:
 
 
 def main():
+    from taichi_swim.train.ppo import PPOConfig
+
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--minutes", type=float, default=15.0, help="wall-clock training budget per run")
-    ap.add_argument("--algos", default="ppo,hybrid", help="comma-separated, from ppo, grad, hybrid")
+    ap.add_argument("--minutes", type=float, default=15.0, help="wall-clock training budget per run [min]")
+    ap.add_argument("--algos", default="ppo", help="comma-separated, from ppo, grad, hybrid")
     ap.add_argument("--seeds", default="1", help="comma-separated seeds; every algo runs with each")
-    ap.add_argument("--num-processes", type=int, default=64, help="parallel envs of the training runs")
-    ap.add_argument("--water", choices=("flat", "grid"), default="flat")
+    ap.add_argument("--num-processes", type=int, default=PPOConfig.num_envs,
+                    help="parallel envs of the training runs (default: the CLI's)")
+    ap.add_argument("--num-steps", type=int, default=PPOConfig.num_steps,
+                    help="rollout length per env (default: the CLI's)")
+    ap.add_argument("--water", choices=("flat", "grid"), default=None, help="water model (default: the CLI's)")
+    ap.add_argument("--train-args", default="", help="further flags for python -m taichi_swim.train, one string")
     ap.add_argument("--out-dir", default="/tmp/bench_train", help="runs go to <out-dir>/<algo>-seed<S>")
     ap.add_argument("--eval-trajs", type=int, default=10, help="episodes per checkpoint evaluation")
-    ap.add_argument("--est-fps", type=float, default=1500.0,
-                    help="expected training env steps/s, sizes --num-env-steps and --checkpoint-every (PPO, "
-                         "64 envs, flat water on 2 cores: 1000-2000 by load)")
+    ap.add_argument("--evaluations", type=int, default=12, help="about this many checkpoints are evaluated per run")
+    ap.add_argument("--est-fps", type=float, default=1000.0,
+                    help="expected training env steps/s, sizes --num-env-steps and --checkpoint-every (PPO with "
+                         "the CLI defaults on 2 shared cores: 600-1500 by load)")
     ap.add_argument("--pretrain-steps", type=int, default=None,
                     help="hybrid SHAC steps (default: 200000, at most a third of the step budget)")
     ap.add_argument("--quick", action="store_true", help="1-minute budget, 2 evaluation episodes")
@@ -178,37 +240,38 @@ def main():
         args.minutes, args.eval_trajs = 1.0, 2
     algos = args.algos.split(",")
     seeds = [int(s) for s in args.seeds.split(",")]
-    print(f"{ENV}, water {args.water}, {args.num_processes} envs, {args.minutes:g} min per run, algos {algos}, "
-          f"seeds {seeds}, {args.eval_trajs} deterministic evaluation episodes per checkpoint; "
-          f"{os.cpu_count()} cores")
+    print(f"{ENV}, water {args.water or 'CLI default'}, {args.num_processes} envs x {args.num_steps} steps, "
+          f"train args '{args.train_args}', {args.minutes:g} min per run, algos {algos}, seeds {seeds}, "
+          f"{args.eval_trajs} deterministic evaluation episodes per checkpoint; {os.cpu_count()} cores")
 
     from taichi_swim import runtime
-    from taichi_swim.train.config import make_env
 
     runtime.init()
-    env = make_env(ENV, min(args.eval_trajs, 16), {"water": args.water})
+    envs = EvalEnvs(min(args.eval_trajs, 16))
     table, per_seed = [], {}
     for seed in seeds:
-        results, failures = {}, {}
+        results, failures, speeds = {}, {}, {}
         for algo in algos:
             run_dir = Path(args.out_dir) / f"{algo}-seed{seed}"
             ended = train(algo, seed, args, run_dir)
-            rows = evaluate_run(run_dir, env, args.eval_trajs, seed, args.minutes * 60)
+            print(f"[{algo} seed {seed}] load average (1 min) after the run {os.getloadavg()[0]:.1f}", flush=True)
+            speeds[algo] = throughput(run_dir, args.minutes * 60)
+            rows = evaluate_run(run_dir, envs, args.eval_trajs, seed, args.minutes * 60)
             if rows:
                 results[algo] = rows
                 table += [dict(r, algo=algo, seed=seed) for r in rows]
             else:
                 failures[algo] = f"no checkpoint within the budget; the run was ended by {ended}"
-        per_seed[seed] = results, failures
-    env.close()
+        per_seed[seed] = results, failures, speeds
+    envs.close()
 
     print(f"\n{'algo':<7} {'seed':>4}  {'checkpoint':<20} {'env steps':>10} {'wall s':>8} {'mean return':>12} "
-          f"{'head up':>8}")
+          f"{'head up':>8} {'head height m':>14}")
     for r in table:
         print(f"{r['algo']:<7} {r['seed']:>4}  {r['checkpoint']:<20} {r['steps']:>10} {r['wall']:>8.0f} "
-              f"{r['ret']:>12.3f} {r['head']:>8.1%}")
-    for seed, (results, failures) in per_seed.items():
-        report_goals(seed, results, failures)
+              f"{r['ret']:>12.3f} {r['head']:>8.1%} {r['height']:>+14.3f}")
+    for seed, (results, failures, speeds) in per_seed.items():
+        report_goals(seed, results, failures, speeds)
 
 
 if __name__ == "__main__":

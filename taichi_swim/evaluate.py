@@ -2,7 +2,8 @@
 
 Loads ``final.pt`` (or ``ckpt_{N:06d}.pt`` with ``--iter N``) from ``--load-dir`` and prints the mean/std episode
 return plus task metrics when the env reports them per step: ``info["head_above_water"]`` (mean = fraction of
-steps) and ``info["forward_velocity"]`` (m/s).
+steps), ``info["head_height"]`` (head centre above the local surface, m; negative under water) and
+``info["forward_velocity"]`` (m/s).
 """
 from __future__ import annotations
 
@@ -14,12 +15,12 @@ import torch
 from gymnasium.vector import AutoresetMode
 
 from taichi_swim.train.checkpoint import CheckpointError, CheckpointManager, load_checkpoint
-from taichi_swim.train.config import ConfigError, env_kwargs, make_env
+from taichi_swim.train.config import ConfigError, env_kwargs, make_env, settings_from_saved
 from taichi_swim.train.networks import GaussianActor
 from taichi_swim.train.normalization import ObsNormalizer
 from taichi_swim.train.ppo import add_sums, get_autoreset_mode, info_sums, to_numpy
 
-METRICS = ("head_above_water", "forward_velocity")
+METRICS = ("head_above_water", "head_height", "forward_velocity")
 
 
 @torch.no_grad()
@@ -73,6 +74,8 @@ def format_evaluation(result: dict) -> str:
             f"length {result['length_mean']:.1f}")
     if "head_above_water" in result:
         text += f", head above water {100 * result['head_above_water']:.1f}% of steps"
+    if "head_height" in result:
+        text += f", mean head height {result['head_height']:+.3f} m above the surface"
     if "forward_velocity" in result:
         text += f", forward velocity {result['forward_velocity']:.3f} m/s"
     return text
@@ -97,7 +100,8 @@ def main(argv=None) -> int:
     parser.add_argument("--num-envs", type=int, default=None, help="parallel envs (default: min(num-trajs, 16))")
     parser.add_argument("--env-name", default=None, help="gymnasium id (default: the one the policy was trained on)")
     parser.add_argument("--using-torque-ctrl", type=int, choices=(0, 1), default=None,
-                        help="1: control_mode='torque', 0: 'position' (default: as in training)")
+                        help="1: control_mode='torque', 0: 'position' (default: as in training; the water model "
+                             "and env options are always those of training)")
     parser.add_argument("--seed", type=int, default=None, help="seed of the env resets")
     args = parser.parse_args(argv)
     if args.num_trajs < 1:
@@ -106,9 +110,11 @@ def main(argv=None) -> int:
     path = ckpts.final if args.iter is None else ckpts.path(args.iter)
     try:
         actor, normalizer, config = load_policy(path)
-        env_name = args.env_name or config.get("env_name")
-        torque = args.using_torque_ctrl if args.using_torque_ctrl is not None else config.get("using_torque_ctrl")
-        env = make_env(env_name, args.num_envs or min(args.num_trajs, 16), env_kwargs(torque))
+        trained = settings_from_saved(config)
+        env_name = args.env_name or trained.run.env_name
+        kwargs = trained.env_kwargs     # control mode, water and env options as in training
+        kwargs.update(env_kwargs(args.using_torque_ctrl))
+        env = make_env(env_name, args.num_envs or min(args.num_trajs, 16), kwargs)
     except (CheckpointError, ConfigError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -134,6 +134,9 @@ class SwimVectorEnv(VectorEnv):
     (−mean (q̇/10)², clipped), joint_limit (−share of joints in the outer 5 % of their range), torque
     (−mean (τ/τ_max)²), alive (1 per step).
 
+    Task metrics in ``info`` (per env): ``head_above_water`` (bool, head centre above the local surface),
+    ``head_height`` (head centre minus local surface z [m], negative under water), ``forward_velocity`` [m/s].
+
     Episodes end by time-out only (``truncated``) unless the simulation blows up: that env is reset and
     flagged (``info["blown_up"]``, ``terminated``). Autoreset is same-step: the returned observation of a
     finished env is its new episode's first; ``info["final_obs"]`` holds the last one.
@@ -245,6 +248,7 @@ class SwimVectorEnv(VectorEnv):
         self.episode_return += reward
         info = {f"reward_{name}": np.where(blown, 0.0, value) for name, value in terms.items()}
         info["head_above_water"] = parts["head_rel"] > 0
+        info["head_height"] = parts["head_rel"]
         info["forward_velocity"] = parts["vel"][:, 0]
         info["blown_up"] = blown
         info["invalid_action"] = invalid
@@ -392,6 +396,7 @@ class SwimVectorEnv(VectorEnv):
         reward = torch.where(blown, torch.zeros_like(reward), reward)
         info = {f"reward_{k}": v.detach() for k, v in terms.items()}
         info["head_above_water"] = (parts["head_rel"] > 0).detach()
+        info["head_height"] = parts["head_rel"].detach()
         info["forward_velocity"] = parts["vel"][:, 0].detach()
         done = terminated | truncated
         self._dstate, self._dtargets = list(state), targets

@@ -30,6 +30,7 @@ log = logging.getLogger(__name__)
 DEFAULT_ENV = "taichi_swim/HumanoidFloat-v0"
 ALGOS = ("ppo", "grad", "hybrid")
 ALIASES = {"num_processes": "num_envs"}  # course-assignment names -> field names
+TORQUE_CONTROL_BY_DEFAULT = {DEFAULT_ENV}    # trained with torque control unless --using-torque-ctrl 0
 
 
 class ConfigError(ValueError):
@@ -48,7 +49,9 @@ class RunConfig:
     save_dir: str = "trained-models"
     """directory for checkpoints, logs, TensorBoard events and the learning curve"""
     using_torque_ctrl: int | None = None
-    """1: env kwarg control_mode='torque', 0: control_mode='position'; unset: the env's default"""
+    """1: env kwarg control_mode='torque', 0: control_mode='position'; unset: 1 for taichi_swim/HumanoidFloat-v0
+    (position control moves a target at most 0.03 rad per control step, 1.44 rad/s, too slow to lift the head out
+    of the water within the 5 s episode: README), the env's default for other envs"""
     water: str | None = None
     """env water model: grid (simulated free surface) or flat (the assignment's plane); unset: the env's default"""
     env_options: str | None = None
@@ -76,6 +79,8 @@ class RunConfig:
         require("precision", self.precision, self.precision in (None, "float32", "float64"),
                 "must be float32 or float64")
         require("using_torque_ctrl", self.using_torque_ctrl, self.using_torque_ctrl in (None, 0, 1), "must be 0 or 1")
+        if self.using_torque_ctrl is None and self.env_name in TORQUE_CONTROL_BY_DEFAULT:
+            self.using_torque_ctrl = 1
         require("env_name", self.env_name, bool(self.env_name), "must not be empty")
         require("water", self.water, self.water in (None, "grid", "flat"), "must be grid or flat")
         if self.env_options:
@@ -263,6 +268,13 @@ def resolve(values: dict, resume: bool = False) -> Settings:
     for section in sections.values():
         flat.update({f.name: getattr(section, f.name) for f in dataclasses.fields(section)})
     return Settings(run, ppo, shac, hybrid, flat, resume)
+
+
+def settings_from_saved(config: dict) -> Settings:
+    """``Settings`` of a checkpoint's saved flat ``config`` (keys this version does not know are ignored)."""
+    known = options()
+    values = {k: coerce(k, v, known[k].type, "checkpoint config") for k, v in config.items() if k in known}
+    return resolve(values)
 
 
 def parse_args(argv=None) -> Settings:

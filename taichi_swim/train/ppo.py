@@ -68,8 +68,9 @@ class PPOConfig:
     """hidden layer sizes of actor and critic MLPs"""
     activation: str = "tanh"
     """hidden activation: tanh, relu or elu"""
-    log_std_init: float = 0.0
-    """initial log standard deviation of the Gaussian policy"""
+    log_std_init: float = -0.5
+    """initial log standard deviation of the Gaussian policy (-0.5: std 0.61; with std 1 and actions clipped to
+    [-1, 1], torque control flails every joint at full torque and the humanoid tumbles and sinks)"""
     adam_eps: float = 1e-5
     """Adam epsilon"""
     seed: int = 1
