@@ -201,3 +201,17 @@ def test_config_file_video_hook_and_help(tmp_path, caplog, monkeypatch):
     assert "video recording skipped" in caplog.text
     text = build_parser().format_help()
     assert "rollout length per environment" in text and "--num-processes" in text and "--using-torque-ctrl" in text
+
+
+def test_humanoid_float_trains_with_torque_control_unless_told_otherwise():
+    from taichi_swim.train.config import DEFAULT_ENV, parse_args, settings_from_saved
+
+    assert parse_args([]).env_kwargs["control_mode"] == "torque"
+    assert parse_args(["--using-torque-ctrl", "0"]).env_kwargs["control_mode"] == "position"
+    toy = parse_args(["--env-name", toy_envs.POINT_MASS_ID])
+    assert toy.run.using_torque_ctrl is None and "control_mode" not in toy.env_kwargs
+    saved = parse_args([]).flat
+    assert saved["using_torque_ctrl"] == 1 and settings_from_saved(saved).env_kwargs["control_mode"] == "torque"
+    # a run saved before the torque default stored None: it trained on the env's default (position) control
+    old = dict(saved, using_torque_ctrl=None, water="flat", env_name=DEFAULT_ENV)
+    assert settings_from_saved(old).env_kwargs == {"water": "flat"}

@@ -271,10 +271,16 @@ def resolve(values: dict, resume: bool = False) -> Settings:
 
 
 def settings_from_saved(config: dict) -> Settings:
-    """``Settings`` of a checkpoint's saved flat ``config`` (keys this version does not know are ignored)."""
+    """``Settings`` of a checkpoint's saved flat ``config`` (keys this version does not know are ignored).
+
+    A saved ``using_torque_ctrl`` of None stays None (the env's default control mode): runs made before
+    ``TORQUE_CONTROL_BY_DEFAULT`` stored None for the position-controlled default; newer runs store 0 or 1."""
     known = options()
     values = {k: coerce(k, v, known[k].type, "checkpoint config") for k, v in config.items() if k in known}
-    return resolve(values)
+    settings = resolve(values)
+    if "using_torque_ctrl" in config and config["using_torque_ctrl"] is None:
+        settings.run.using_torque_ctrl = None
+    return settings
 
 
 def parse_args(argv=None) -> Settings:
