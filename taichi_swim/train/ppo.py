@@ -69,8 +69,8 @@ class PPOConfig:
     activation: str = "tanh"
     """hidden activation: tanh, relu or elu"""
     log_std_init: float = -0.5
-    """initial log standard deviation of the Gaussian policy (-0.5: std 0.61; with std 1 and actions clipped to
-    [-1, 1], torque control flails every joint at full torque and the humanoid tumbles and sinks)"""
+    """initial log standard deviation of the Gaussian policy (-0.5: std 0.61; random torques already make the
+    humanoid tumble and sink at that std, std 1 with actions clipped to [-1, 1] saturates more joints)"""
     adam_eps: float = 1e-5
     """Adam epsilon"""
     seed: int = 1
