@@ -32,8 +32,9 @@ class PPOConfig:
     """rollout length per environment: env steps collected by each env between updates"""
     num_envs: int = 64
     """number of parallel environments (CLI: --num-processes)"""
-    num_env_steps: int = 1_000_000
-    """total environment steps (all envs together) to train for, rounded up to whole rollouts"""
+    num_env_steps: int = 2_500_000
+    """total environment steps (all envs together) to train for, rounded up to whole rollouts (HumanoidFloat: about
+    30-40 min on 2 shared cores, where the head gets above water in a quarter of the steps; README)"""
     lr: float = 3e-4
     """Adam learning rate of actor and critic"""
     use_linear_lr_decay: bool = True
