@@ -32,8 +32,9 @@ class PPOConfig:
     """rollout length per environment: env steps collected by each env between updates"""
     num_envs: int = 64
     """number of parallel environments (CLI: --num-processes)"""
-    num_env_steps: int = 1_000_000
-    """total environment steps (all envs together) to train for, rounded up to whole rollouts"""
+    num_env_steps: int = 2_500_000
+    """total environment steps (all envs together) to train for, rounded up to whole rollouts (HumanoidFloat: about
+    30-40 min on 2 shared cores, where the head gets above water in a quarter of the steps; README)"""
     lr: float = 3e-4
     """Adam learning rate of actor and critic"""
     use_linear_lr_decay: bool = True
@@ -68,8 +69,9 @@ class PPOConfig:
     """hidden layer sizes of actor and critic MLPs"""
     activation: str = "tanh"
     """hidden activation: tanh, relu or elu"""
-    log_std_init: float = 0.0
-    """initial log standard deviation of the Gaussian policy"""
+    log_std_init: float = -0.5
+    """initial log standard deviation of the Gaussian policy (-0.5: std 0.61; random torques already make the
+    humanoid tumble and sink at that std, std 1 with actions clipped to [-1, 1] saturates more joints)"""
     adam_eps: float = 1e-5
     """Adam epsilon"""
     seed: int = 1
