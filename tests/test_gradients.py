@@ -43,13 +43,13 @@ def start_state(stepper, z, rng):
     return [q, qd, eta] + zeros
 
 
-def rollout_loss(stepper, state, targets, mass_scale, max_torque, weights):
+def rollout_loss(stepper, state, targets, mass_scale, max_torque, weights, drag=None):
     """Weighted sum of head-height-like, displacement and state terms after len(targets) control steps."""
     tau = torch.zeros(N, 2, dtype=torch.float64)
     start_x = state[0][:, 0]
     loss = 0.0
     for target in targets:
-        state, pw, Rw = control_step(stepper, state, tau, target, mass_scale, max_torque)
+        state, pw, Rw = control_step(stepper, state, tau, target, mass_scale, max_torque, drag)
         loss = loss + pw[:, 2, 2].sum() + Rw[:, 1, 0, 2].sum()          # link height, link tilt
     loss = loss + (state[0][:, 0] - start_x).sum()                       # forward displacement
     return loss + sum((w * s).sum() for w, s in zip(weights, state))
@@ -87,10 +87,12 @@ def test_one_control_step_with_water(stepper):
     target = torch.tensor(rng.uniform(-0.3, 0.3, (N, 2)))
     ms, mt = torch.tensor(1.0, dtype=torch.float64), torch.full((2,), 20.0, dtype=torch.float64)
 
-    def f(q, qd, eta, target, ms, mt):
-        return rollout_loss(stepper, [q, qd, eta] + state[3:], [target], ms, mt, weights)
-    check_directional(f, [state[0], state[1], state[2], target, ms, mt],
-                      ["q", "qd", "eta", "target", "mass_scale", "max_torque"], rng)
+    drag = stepper.default_drag()
+
+    def f(q, qd, eta, target, ms, mt, drag):
+        return rollout_loss(stepper, [q, qd, eta] + state[3:], [target], ms, mt, weights, drag)
+    check_directional(f, [state[0], state[1], state[2], target, ms, mt, drag],
+                      ["q", "qd", "eta", "target", "mass_scale", "max_torque", "drag_coef"], rng)
 
 
 def test_sixteen_control_steps_with_floor_contact_and_water(stepper):

@@ -336,7 +336,7 @@ class SwimVectorEnv(VectorEnv):
             self._diff_lease = self._diff_sim._lease
             self._stepper = DiffStepper(self._diff_sim)
             self._dparams = (torch.tensor(1.0, dtype=self._stepper.dtype),
-                             torch.as_tensor(self.max_torque, dtype=self._stepper.dtype))
+                             torch.as_tensor(self.max_torque, dtype=self._stepper.dtype), self._stepper.default_drag())
 
     def _start_state_torch(self, envs):
         """Fresh start states (reset noise) of the listed envs as torch tensors, plus their observation."""

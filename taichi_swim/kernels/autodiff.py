@@ -30,8 +30,8 @@ class DiffStepper:
     """Differentiable control steps of one ``Simulator`` built with ``requires_grad=True``.
 
     State tensors: q (N, nq), qd (N, nv) and, with a water grid, eta (N, R, R), u (N, R+1, R), v (N, R, R+1),
-    disp_in (N, R, R). Control: tau (N, nj) [N·m], target (N, nj) [rad]. Parameters: mass_scale () and
-    max_torque (nj,) [N·m].
+    disp_in (N, R, R). Control: tau (N, nj) [N·m], target (N, nj) [rad]. Parameters: mass_scale (), max_torque
+    (nj,) [N·m] and drag () (the water's drag coefficient, ``WaterGrid.drag``; ignored without water).
     """
 
     def __init__(self, sim: Simulator):
@@ -63,8 +63,10 @@ class DiffStepper:
         tau, target = control
         sim.tau.from_numpy(tau.detach().cpu().numpy())
         sim.target.from_numpy(target.detach().cpu().numpy())
-        mass_scale, max_torque = params
+        mass_scale, max_torque, drag = params
         sim.model.mass_scale[None] = float(mass_scale)
+        if sim.fluid is not None:
+            sim.fluid.drag[None] = float(drag)
         mt = sim.model.max_torque.to_numpy()
         mt[1:] = max_torque.detach().cpu().numpy()
         sim.model.max_torque.from_numpy(mt)
@@ -92,7 +94,7 @@ class DiffStepper:
 
     def backward(self, state, control, params, grads):
         """Vector-Jacobian product of one control step. ``grads`` match ``read_output``'s tensors (None = 0).
-        Returns gradients of (state..., tau, target, mass_scale, max_torque)."""
+        Returns gradients of (state..., tau, target, mass_scale, max_torque, drag)."""
         sim, T = self.sim, self.steps
         self.load(state, control, params)
         sim.steps(0, T)                          # refill every slot of the window (fast kernels)
@@ -121,7 +123,16 @@ class DiffStepper:
         out = [self._get_slot(f.grad, 0) for f in fields]
         out += [torch.from_numpy(sim.tau.grad.to_numpy()), torch.from_numpy(sim.target.grad.to_numpy())]
         out += [torch.tensor(sim.model.mass_scale.grad[None]), torch.from_numpy(sim.model.max_torque.grad.to_numpy()[1:])]
+        out += [torch.tensor(sim.fluid.drag.grad[None] if sim.fluid is not None else 0.0)]
         return out
+
+    def default_drag(self) -> torch.Tensor:
+        """The water's configured drag coefficient as a () tensor (0 without water)."""
+        fluid = self.sim.fluid
+        if fluid is None:
+            return torch.tensor(0.0, dtype=self.dtype)
+        c = fluid.config
+        return torch.tensor(c.drag_coef if c.drag_model == "linear" else c.drag_cd, dtype=self.dtype)
 
     def _zero_all_grads(self):
         sim = self.sim
@@ -133,29 +144,33 @@ class DiffStepper:
 
 
 class ControlStep(torch.autograd.Function):
-    """torch op: (stepper, q, qd, *water, tau, target, mass_scale, max_torque) -> (q', qd', *water', pw, Rw)."""
+    """torch op: (stepper, q, qd, *water, tau, target, mass_scale, max_torque, drag) -> (q', qd', *water', pw, Rw)."""
 
     @staticmethod
     def forward(ctx, stepper: DiffStepper, *inputs):
         nstate = 2 + len(stepper.water_fields)
-        state, (tau, target, mass_scale, max_torque) = inputs[:nstate], inputs[nstate:]
+        state, (tau, target, mass_scale, max_torque, drag) = inputs[:nstate], inputs[nstate:]
         ctx.stepper = stepper
         ctx.nstate = nstate
         ctx.save_for_backward(*inputs)
-        outputs = stepper.forward(state, (tau, target), (mass_scale, max_torque))
+        outputs = stepper.forward(state, (tau, target), (mass_scale, max_torque, drag))
         return tuple(o.to(stepper.dtype) for o in outputs)
 
     @staticmethod
     def backward(ctx, *grads):
         inputs = ctx.saved_tensors
         stepper, nstate = ctx.stepper, ctx.nstate
-        state, (tau, target, mass_scale, max_torque) = inputs[:nstate], inputs[nstate:]
-        g = stepper.backward(state, (tau, target), (mass_scale, max_torque), grads)
+        state, (tau, target, mass_scale, max_torque, drag) = inputs[:nstate], inputs[nstate:]
+        g = stepper.backward(state, (tau, target), (mass_scale, max_torque, drag), grads)
         return (None, *[x.to(i.dtype).reshape(i.shape) for x, i in zip(g, inputs)])
 
 
-def control_step(stepper: DiffStepper, state, tau, target, mass_scale, max_torque):
-    """Differentiable control step: returns (new_state tuple, pw (N, nb, 3), Rw (N, nb, 3, 3))."""
-    out = ControlStep.apply(stepper, *state, tau, target, mass_scale, max_torque)
+def control_step(stepper: DiffStepper, state, tau, target, mass_scale, max_torque, drag=None):
+    """Differentiable control step: returns (new_state tuple, pw (N, nb, 3), Rw (N, nb, 3, 3)).
+
+    ``drag``: () tensor, the water's drag coefficient (default: the configured one, no gradient)."""
+    if drag is None:
+        drag = stepper.default_drag()
+    out = ControlStep.apply(stepper, *state, tau, target, mass_scale, max_torque, drag)
     nstate = len(state)
     return tuple(out[:nstate]), out[nstate], out[nstate + 1]

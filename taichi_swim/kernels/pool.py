@@ -37,6 +37,7 @@ def acquire(spec, params: SimParams, num_envs: int, time_len: int, water: WaterC
         sim.model.mass_scale[None] = 1.0
         if sim.fluid is not None:
             sim.fluid.reset()
+            sim.fluid.reset_drag()
         sim.reset_all()
     else:
         runtime.ensure_init()

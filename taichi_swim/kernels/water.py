@@ -146,6 +146,9 @@ class WaterGrid:
         self.dt_refresh = c.dt * c.refresh_every
         self.nb = int(c.buoyancy_cells)
         self.check_dt(c.dt)
+        #: drag coefficient of the configured law (a differentiable parameter): drag_coef [N s/m^3] or C_d
+        self.drag = ti.field(runtime.real(), (), needs_grad=self.requires_grad)
+        self.reset_drag()
         if not self.has_grid:
             return
         real, g, K, T, E, R = runtime.real(), self.requires_grad, self.K, self.T, self.E, self.R
@@ -456,8 +459,14 @@ class WaterGrid:
                         if i < self.R:
                             self.v.grad[k, e, i, j] = 0.0
 
+    def reset_drag(self) -> None:
+        """Drag coefficient back to the config's value (drag_coef, or drag_cd for the quadratic law)."""
+        self.drag[None] = self.config.drag_coef if self.config.drag_model == "linear" else self.config.drag_cd
+
     def zero_grads(self) -> None:
         """Zero every gradient field."""
+        if self.requires_grad:
+            self.drag.grad[None] = 0.0
         if self.has_grid and self.requires_grad:
             for f in (self.eta, self.u, self.v, self.disp_in, self.disp, self.imp_u, self.imp_v):
                 f.grad.fill(0.0)
@@ -634,9 +643,9 @@ class WaterGrid:
         vr = vc + sgn * spin
         vn = ti.max(sgn * axis.dot(vr), 0.0)
         if ti.static(self.config.drag_model == "linear"):
-            return -(self.config.drag_coef * area * frac * vn / ti.sqrt(vr.dot(vr) + _VEL_EPS ** 2)) * vr
+            return -(self.drag[None] * area * frac * vn / ti.sqrt(vr.dot(vr) + _VEL_EPS ** 2)) * vr
         else:
-            return -(0.5 * self.config.density * self.config.drag_cd * area * frac * vn) * vr
+            return -(0.5 * self.config.density * self.drag[None] * area * frac * vn) * vr
 
     @ti.func
     def _face_fraction(self, dz0, m, rot, half, ext_box, frac_box, k: ti.template(), sgn: ti.template()):
