@@ -80,6 +80,29 @@ def check_directional(f, inputs, names, rng, eps=1e-6, tol=1e-4):
         assert abs(ad - fd) <= tol * max(abs(fd), 1e-8), name
 
 
+def test_one_simulation_step_of_the_body_alone():
+    """One 1/480 s step of the floating three-body chain, torque control, no floor and no water."""
+    spec = chain_spec([(1.0, 0.3, 0.08), (0.8, 0.25, 0.08)], floating=True, root_box=(12.0, (0.3, 0.3, 0.15)),
+                      root_pos=(0, 0, 1.0), axis=(0.3, 1.0, 0.2), damping=0.5)
+    sim = pool.acquire(spec, SimParams(position_control=False, floor=False, self_collision=False), N, 2,
+                       requires_grad=True)
+    body = DiffStepper(sim)
+    rng = np.random.default_rng(5)
+    q = torch.tensor(np.tile(sim.default_q(), (N, 1)))
+    q[:, 3:7] += torch.tensor(rng.normal(scale=0.1, size=(N, 4)))       # unnormalised: the step normalises
+    q[:, 7:] = torch.tensor(rng.uniform(-0.4, 0.4, (N, 2)))
+    qd = torch.tensor(rng.normal(scale=0.5, size=(N, sim.model.nv)))
+    tau = torch.tensor(rng.normal(scale=3.0, size=(N, 2)))
+    wq, wqd = torch.tensor(rng.normal(size=q.shape)), torch.tensor(rng.normal(size=qd.shape))
+    ms, mt = torch.tensor(1.0, dtype=torch.float64), torch.full((2,), 1e3, dtype=torch.float64)
+
+    def f(q, qd, tau, ms):
+        (q1, qd1), pw, _ = control_step(body, (q, qd), tau, torch.zeros_like(tau), ms, mt)
+        return (wq * q1).sum() + (wqd * qd1).sum() + pw[:, 2].sum()
+    check_directional(f, [q, qd, tau, ms], ["q", "qd", "tau", "mass_scale"], rng)
+    pool.release(sim)
+
+
 def test_one_control_step_with_water(stepper):
     rng = np.random.default_rng(0)
     state = start_state(stepper, 1.0, rng)
