@@ -8,8 +8,10 @@ intermediates and runs the adjoints of the differentiable kernels (one kernel pe
 torch's autograd takes care of the time axis across control steps.
 
 Known non-differentiable points (the gradient is that of one side): a joint entering its limit, the floor
-contact's normal force reaching zero at separation, a self-collision sphere pair starting to touch, and the
-clamps of the submerged fractions when a box fully enters or leaves the water (smoothed over 1 mm).
+contact's normal force reaching zero at separation, a self-collision sphere pair starting to touch, a box face's
+drag switching on or off as its normal velocity relative to the water changes sign, a PD target reaching its
+joint limit (the env clamps it), and the clamps of the submerged fractions when a box fully enters or leaves
+the water (smoothed over 1 mm).
 """
 from __future__ import annotations
 
