@@ -102,7 +102,7 @@ class Rollout:
         """Kernel launches of one control step: (forward, backward) (backward: refill + per step a fast recompute,
         two gradient-zeroing kernels and the adjoints)."""
         sim, steps = self.sim, self.stepper.steps
-        diff = sum(len(sim.step_launches(t)) for t in range(steps))
+        diff = sum(len(sim.step_launches(t, adjoint=True)) for t in range(steps))
         return 3 * steps, 3 * steps + (3 + 2) * steps + diff
 
 

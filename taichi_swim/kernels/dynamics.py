@@ -63,6 +63,8 @@ class Simulator:
         self.fl_f, self.fl_t = vec(), vec()        # fluid accumulators of the current refresh
         self.user_f, self.user_t = vec(), vec()    # user external wrench (world, about the body origin)
         self.qdd = ti.field(real, (N, model.nv), needs_grad=g)
+        self.corner_near = ti.field(ti.i32, (N, max(model.ng, 1) * 8))   # contact flags of the current step
+        self.pair_touch = ti.field(ti.i32, (N, max(model.num_pairs, 1)))
         self.bad = ti.field(ti.i32, N)
         self.diag = ti.field(real, (N, 12))   # kinetic, potential, momentum (3), angular momentum (3), COM (3), mass
         self.refresh_every = 1 if fluid is None else int(fluid.refresh_every)
@@ -141,13 +143,20 @@ class Simulator:
         return mv(R, self.v[e, b]) + mv(R, self.w[e, b]).cross(point - self.pw[e, b])
 
     @ti.func
-    def _floor_contact_corner(self, e, g, k):
-        """Penalty contact of corner k (0..7) of geom g's box with the floor plane (skipped when well above)."""
+    def _corner(self, e, g, k):
+        """Body, world position and floor penetration [m] of corner k (0..7) of geom g's box."""
         m = self.model
         b = m.geom_body[g]
         sign = ti.Vector([float(k & 1), float((k >> 1) & 1), float((k >> 2) & 1)]) * 2.0 - 1.0
         corner = self.pw[e, b] + mv(self.Rw[e, b], m.geom_pos[g] + mv(m.geom_rot[g], sign * m.geom_half[g]))
-        pen = m.params.floor_height - corner[2]
+        return b, corner, m.params.floor_height - corner[2]
+
+    @ti.func
+    def _floor_contact_corner(self, e, g, k):
+        """Penalty contact of corner k (0..7) of geom g's box with the floor plane, if the corner is near it
+        (``corner_near``; the differentiable kernel reads the flag so that far corners cost nothing in reverse)."""
+        m = self.model
+        b, corner, pen = self._corner(e, g, k)
         if pen > -CONTACT_CUTOFF_WIDTHS * m.params.contact_width:
             vel = self._point_velocity(e, b, corner)
             depth = softplus(pen, m.params.contact_width)
@@ -160,17 +169,22 @@ class Simulator:
             self.ext_t[e, b] += (corner - self.pw[e, b]).cross(force)
 
     @ti.func
-    def _self_collision_pair(self, e, k):
+    def _pair(self, e, k):
+        """Bodies a, b, sphere centres ca, cb (world) and penetration [m] of self-collision pair k."""
         m = self.model
         i, j = m.pair[k][0], m.pair[k][1]
         a, b = m.sphere_body[i], m.sphere_body[j]
         ca = self.pw[e, a] + mv(self.Rw[e, a], m.sphere_pos[i])
         cb = self.pw[e, b] + mv(self.Rw[e, b], m.sphere_pos[j])
-        d = cb - ca
-        dist = ti.sqrt(d.norm_sqr() + 1e-12)
-        pen = m.sphere_radius[i] + m.sphere_radius[j] - dist
+        dist = ti.sqrt((cb - ca).norm_sqr() + 1e-12)
+        return a, b, ca, cb, dist, m.sphere_radius[i] + m.sphere_radius[j] - dist
+
+    @ti.func
+    def _self_collision_pair(self, e, k):
+        m = self.model
+        a, b, ca, cb, dist, pen = self._pair(e, k)
         if pen > 0:
-            n = d / dist
+            n = (cb - ca) / dist
             vrel = self._point_velocity(e, b, cb) - self._point_velocity(e, a, ca)
             fn = ti.max(m.params.self_stiffness * pen - m.params.self_damping * vrel.dot(n), 0.0)
             f = fn * n
@@ -178,6 +192,28 @@ class Simulator:
             self.ext_t[e, b] += (cb - self.pw[e, b]).cross(f)
             self.ext_f[e, a] -= f
             self.ext_t[e, a] -= (ca - self.pw[e, a]).cross(f)
+
+    @ti.func
+    def _mark_contacts_env(self, e):
+        """Flag the corners near the floor and the touching sphere pairs of env e (from its kinematics)."""
+        m = self.model
+        if ti.static(m.params.floor):
+            cutoff = CONTACT_CUTOFF_WIDTHS * m.params.contact_width
+            for g in range(m.ng):
+                b = m.geom_body[g]
+                centre = self.pw[e, b] + mv(self.Rw[e, b], m.geom_pos[g])
+                low = centre[2] - m.geom_half[g].norm() < m.params.floor_height + cutoff   # any corner may be near
+                if low:
+                    for k in range(8):
+                        _, _, pen = self._corner(e, g, k)
+                        self.corner_near[e, g * 8 + k] = ti.cast(pen > -cutoff, ti.i32)
+                else:
+                    for k in range(8):
+                        self.corner_near[e, g * 8 + k] = 0
+        if ti.static(m.has_pairs):
+            for k in range(m.num_pairs):
+                _, _, _, _, _, pen = self._pair(e, k)
+                self.pair_touch[e, k] = ti.cast(pen > 0, ti.i32)
 
     @ti.func
     def _fluid_geom(self, t, e, g):
@@ -363,17 +399,15 @@ class Simulator:
             self._kin_root(t, e)
             for b in range(1, m.nb):
                 self._kin_body(t, e, b)
+            self._mark_contacts_env(e)
             if ti.static(m.params.floor):
-                for g in range(m.ng):
-                    b = m.geom_body[g]
-                    centre = self.pw[e, b] + mv(self.Rw[e, b], m.geom_pos[g])
-                    reach = m.geom_half[g].norm() + CONTACT_CUTOFF_WIDTHS * m.params.contact_width
-                    if centre[2] - reach < m.params.floor_height:
-                        for k in range(8):
-                            self._floor_contact_corner(e, g, k)
+                for g, k in ti.ndrange(m.ng, 8):
+                    if self.corner_near[e, g * 8 + k]:
+                        self._floor_contact_corner(e, g, k)
             if ti.static(m.has_pairs):
                 for k in range(m.num_pairs):
-                    self._self_collision_pair(e, k)
+                    if self.pair_touch[e, k]:
+                        self._self_collision_pair(e, k)
             if ti.static(self.has_fluid):
                 if t % self.refresh_every == 0:
                     if ti.static(self.has_grid):
@@ -449,14 +483,22 @@ class Simulator:
             self._kin_body(t, e, self.model.level_body[level, i])
 
     @ti.kernel
+    def k_mark_contacts(self):
+        """Contact flags of the current kinematics (integer data: forward only, no adjoint)."""
+        for e in range(self.N):
+            self._mark_contacts_env(e)
+
+    @ti.kernel
     def k_floor(self):
         for e, g, k in ti.ndrange(self.N, self.model.ng, 8):
-            self._floor_contact_corner(e, g, k)
+            if self.corner_near[e, g * 8 + k]:
+                self._floor_contact_corner(e, g, k)
 
     @ti.kernel
     def k_self_collision(self):
         for e, k in ti.ndrange(self.N, self.model.num_pairs):
-            self._self_collision_pair(e, k)
+            if self.pair_touch[e, k]:
+                self._self_collision_pair(e, k)
 
     @ti.kernel
     def k_fluid(self, t: ti.i32):
@@ -491,12 +533,15 @@ class Simulator:
         for e in range(self.N):
             self._integrate_root(t, e)
 
-    def step_launches(self, t: int) -> list:
-        """The differentiable path of step t as a list of (kernel, args) launches, in order."""
+    def step_launches(self, t: int, adjoint: bool = False) -> list:
+        """The differentiable path of step t as a list of (kernel, args) launches, in order. ``adjoint``: only
+        those with an adjoint (the contact flags come from the fast recompute then)."""
         m = self.model
         launches = [(self.k_kin_root, (t,))]
         for d in range(1, m.num_levels):
             launches.append((self.k_kin_level, (t, d, len(m.levels[d]))))
+        if not adjoint and (m.params.floor or m.has_pairs):
+            launches.append((self.k_mark_contacts, ()))
         if m.params.floor:
             launches.append((self.k_floor, ()))
         if m.has_pairs:
@@ -551,7 +596,7 @@ class Simulator:
         self._zero_intermediate_grads()
         if self.fluid is not None and self.fluid.has_grid:
             self.fluid.zero_intermediate_grads()
-        for kernel, args in reversed(self.step_launches(t)):
+        for kernel, args in reversed(self.step_launches(t, adjoint=True)):
             kernel.grad(*args)
 
     @ti.kernel
