@@ -9,6 +9,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 
+import numpy as np
 import taichi as ti
 
 PRECISIONS = {"float32": ti.f32, "float64": ti.f64}
@@ -80,3 +81,8 @@ def generation() -> int:
 def real():
     """The Taichi float type of the active precision."""
     return PRECISIONS[ensure_init().precision]
+
+
+def numpy_real():
+    """The numpy float type of the active precision (np.float32 or np.float64)."""
+    return np.float64 if ensure_init().precision == "float64" else np.float32

@@ -196,30 +196,31 @@ class Model:
         self.root_pos = ti.Vector.field(3, real, ())
         self.root_rot = ti.Matrix.field(3, 3, real, ())
 
+        fnp = runtime.numpy_real()      # host arrays in the fields' precision (no narrowing on upload)
         self.parent.from_numpy(spec.parent.astype(np.int32))
         self.jtype.from_numpy(spec.joint_type.astype(np.int32))
-        self.jpos.from_numpy(spec.joint_pos.astype(np.float64))
-        self.jrot.from_numpy(spec.joint_rot.astype(np.float64))
-        axis = spec.joint_axis.astype(np.float64).copy()
+        self.jpos.from_numpy(spec.joint_pos.astype(fnp))
+        self.jrot.from_numpy(spec.joint_rot.astype(fnp))
+        axis = spec.joint_axis.astype(fnp).copy()
         axis[0] = (0, 0, 1)
         self.jaxis.from_numpy(axis)
-        self.lower.from_numpy(np.where(np.isfinite(spec.joint_lower), spec.joint_lower, 0.0))
-        self.upper.from_numpy(np.where(np.isfinite(spec.joint_upper), spec.joint_upper, 0.0))
+        self.lower.from_numpy(np.where(np.isfinite(spec.joint_lower), spec.joint_lower, 0.0).astype(fnp))
+        self.upper.from_numpy(np.where(np.isfinite(spec.joint_upper), spec.joint_upper, 0.0).astype(fnp))
         self.has_lower.from_numpy(np.isfinite(spec.joint_lower).astype(np.int32))
         self.has_upper.from_numpy(np.isfinite(spec.joint_upper).astype(np.int32))
-        self.damping.from_numpy(spec.joint_damping.astype(np.float64))
-        self.friction.from_numpy(spec.joint_friction.astype(np.float64))
-        self.max_torque.from_numpy(spec.joint_max_torque.astype(np.float64))
-        self.torque_scale.from_numpy(np.ones(nb))
-        self.mass.from_numpy(spec.body_mass.astype(np.float64))
-        self.com.from_numpy(spec.body_com.astype(np.float64))
-        self.inertia.from_numpy(spec.body_inertia.astype(np.float64))
+        self.damping.from_numpy(spec.joint_damping.astype(fnp))
+        self.friction.from_numpy(spec.joint_friction.astype(fnp))
+        self.max_torque.from_numpy(spec.joint_max_torque.astype(fnp))
+        self.torque_scale.from_numpy(np.ones(nb, dtype=fnp))
+        self.mass.from_numpy(spec.body_mass.astype(fnp))
+        self.com.from_numpy(spec.body_com.astype(fnp))
+        self.inertia.from_numpy(spec.body_inertia.astype(fnp))
         self.mass_scale[None] = 1.0
         for f, a in ((self.geom_body, spec.geom_body.astype(np.int32)), (self.geom_pos, spec.geom_pos),
                      (self.geom_rot, spec.geom_rot), (self.geom_half, spec.geom_half),
                      (self.geom_volume, spec.geom_volume)):
             if ng:
-                f.from_numpy(np.asarray(a) if a.dtype == np.int32 else np.asarray(a, dtype=np.float64))
+                f.from_numpy(np.asarray(a) if a.dtype == np.int32 else np.asarray(a, dtype=fnp))
         self.gravity[None] = self.params.gravity
         self.root_pos[None] = spec.root_pos.tolist()
         self.root_rot[None] = spec.root_rot.tolist()
@@ -236,19 +237,20 @@ class Model:
         self.pair = ti.Vector.field(2, ti.i32, max(len(pairs), 1))
         if len(pairs):
             self.sphere_body.from_numpy(bodies.astype(np.int32))
-            self.sphere_pos.from_numpy(centres.astype(np.float64))
-            self.sphere_radius.from_numpy(radii.astype(np.float64))
+            self.sphere_pos.from_numpy(centres.astype(fnp))
+            self.sphere_radius.from_numpy(radii.astype(fnp))
             self.pair.from_numpy(pairs)
 
     def reload_inertia(self, spec: ModelSpec) -> None:
         """Load masses, COMs, inertias and joint parameters of ``spec`` (same tree) into the fields."""
         if spec.num_bodies != self.nb or len(spec.geom_body) != self.ng:
             raise ValueError("reload_inertia needs a model with the same tree and geoms")
-        self.mass.from_numpy(spec.body_mass.astype(np.float64))
-        self.com.from_numpy(spec.body_com.astype(np.float64))
-        self.inertia.from_numpy(spec.body_inertia.astype(np.float64))
-        self.max_torque.from_numpy(spec.joint_max_torque.astype(np.float64))
-        self.damping.from_numpy(spec.joint_damping.astype(np.float64))
+        fnp = runtime.numpy_real()
+        self.mass.from_numpy(spec.body_mass.astype(fnp))
+        self.com.from_numpy(spec.body_com.astype(fnp))
+        self.inertia.from_numpy(spec.body_inertia.astype(fnp))
+        self.max_torque.from_numpy(spec.joint_max_torque.astype(fnp))
+        self.damping.from_numpy(spec.joint_damping.astype(fnp))
         self.spec = spec
 
     def set_max_torque(self, values) -> None:

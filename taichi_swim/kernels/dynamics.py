@@ -205,14 +205,14 @@ class Simulator:
                 low = centre[2] - m.geom_half[g].norm() < m.params.floor_height + cutoff   # any corner may be near
                 if low:
                     for k in range(8):
-                        _, _, pen = self._corner(e, g, k)
+                        _body, _corner, pen = self._corner(e, g, k)
                         self.corner_near[e, g * 8 + k] = ti.cast(pen > -cutoff, ti.i32)
                 else:
                     for k in range(8):
                         self.corner_near[e, g * 8 + k] = 0
         if ti.static(m.has_pairs):
             for k in range(m.num_pairs):
-                _, _, _, _, _, pen = self._pair(e, k)
+                _a, _b, _ca, _cb, _dist, pen = self._pair(e, k)
                 self.pair_touch[e, k] = ti.cast(pen > 0, ti.i32)
 
     @ti.func
@@ -674,9 +674,9 @@ class Simulator:
     def set_control(self, tau=None, target=None) -> None:
         """Feed-forward torques and/or PD targets, each (N, nj)."""
         if tau is not None:
-            self.tau.from_numpy(np.asarray(tau, dtype=np.float64).reshape(self.N, -1))
+            self.tau.from_numpy(np.asarray(tau, dtype=runtime.numpy_real()).reshape(self.N, -1))
         if target is not None:
-            self.target.from_numpy(np.asarray(target, dtype=np.float64).reshape(self.N, -1))
+            self.target.from_numpy(np.asarray(target, dtype=runtime.numpy_real()).reshape(self.N, -1))
 
     def body_poses(self):
         """World body-frame positions (N, nb, 3) and rotations (N, nb, 3, 3) from the last kinematics pass."""
