@@ -12,10 +12,10 @@ time-out. The step budget (``--num-env-steps``) is ``3 x minutes x --est-fps``, 
 on the env the run trained on (built from the checkpoint's settings). The table has the env steps and wall time of
 each checkpoint (from ``progress.csv``), its mean return and the fraction of steps with the head above water; the
 summary gives the training FPS and whether the goal (head above water >= 90 % within 15 min) was met. With
-``--algos ppo,hybrid`` it also compares env steps to PPO's final return. A run that fails, or writes no checkpoint,
+``--algos ppo hybrid`` it also compares env steps to PPO's final return. A run that fails, or writes no checkpoint,
 is reported as ``<algo>: not available (reason)``.
 
-    python benchmarks/bench_train.py [--quick] [--minutes 15] [--algos ppo] [--seeds 1] [--num-processes N]
+    python benchmarks/bench_train.py [--quick] [--minutes 15] [--algos ppo hybrid] [--seeds 1] [--num-processes N]
                                      [--water grid|flat] [--train-args "--using-torque-ctrl 0"]
                                      [--out-dir /tmp/bench_train]
 """
@@ -33,6 +33,7 @@ from pathlib import Path
 
 ENV = "taichi_swim/HumanoidFloat-v0"
 STARTUP_SLACK = 600.0  # s past the budget before a run counts as timed out
+PRETRAIN_STEPS = 32 * 1024  # hybrid default: 32 SHAC windows of 16 steps x 64 envs, ~4 min at ~140 env steps/s
 GOAL_HEAD, GOAL_MINUTES, GOAL_SPEEDUP = 0.9, 15.0, 5.0
 
 
@@ -68,7 +69,7 @@ def train(algo: str, seed: int, args, run_dir: Path) -> str:
         cmd += ["--water", args.water]
     cmd += shlex.split(args.train_args)
     if algo == "hybrid":
-        pretrain = min(200_000, steps // 3) if args.pretrain_steps is None else args.pretrain_steps
+        pretrain = min(PRETRAIN_STEPS, steps // 3) if args.pretrain_steps is None else args.pretrain_steps
         cmd += ["--pretrain-steps", str(pretrain)]
     shutil.rmtree(run_dir, ignore_errors=True)
     run_dir.mkdir(parents=True)
@@ -216,7 +217,8 @@ def main():
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--minutes", type=float, default=15.0, help="wall-clock training budget per run [min]")
-    ap.add_argument("--algos", default="ppo", help="comma-separated, from ppo, grad, hybrid")
+    ap.add_argument("--algos", nargs="+", default=["ppo"],
+                    help="from ppo, grad, hybrid, run in this order (space- or comma-separated: ppo hybrid)")
     ap.add_argument("--seeds", default="1", help="comma-separated seeds; every algo runs with each")
     ap.add_argument("--num-processes", type=int, default=PPOConfig.num_envs,
                     help="parallel envs of the training runs (default: the CLI's)")
@@ -231,14 +233,18 @@ def main():
                     help="expected training env steps/s, sizes --num-env-steps and --checkpoint-every (PPO with "
                          "the CLI defaults on 2 shared cores: 600-1500 by load)")
     ap.add_argument("--pretrain-steps", type=int, default=None,
-                    help="hybrid SHAC steps (default: 200000, at most a third of the step budget)")
+                    help=f"hybrid SHAC steps (default: {PRETRAIN_STEPS}, about 4 min of SHAC on the grid water; at "
+                         "most a third of the step budget)")
     ap.add_argument("--quick", action="store_true", help="1-minute budget, 2 evaluation episodes")
     args = ap.parse_args()
     # A shell's background job ignores SIGINT and its children inherit that; the runs must stop on SIGINT.
     signal.signal(signal.SIGINT, signal.default_int_handler)
     if args.quick:
         args.minutes, args.eval_trajs = 1.0, 2
-    algos = args.algos.split(",")
+    algos = [a for arg in args.algos for a in arg.split(",") if a]
+    unknown = sorted(set(algos) - {"ppo", "grad", "hybrid"})
+    if unknown:
+        ap.error(f"--algos: unknown {unknown}; choose from ppo, grad, hybrid")
     seeds = [int(s) for s in args.seeds.split(",")]
     print(f"{ENV}, water {args.water or 'CLI default'}, {args.num_processes} envs x {args.num_steps} steps, "
           f"train args '{args.train_args}', {args.minutes:g} min per run, algos {algos}, seeds {seeds}, "

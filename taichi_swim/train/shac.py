@@ -58,7 +58,7 @@ def as_differentiable(env) -> DifferentiableVectorEnv:
 class SHACConfig:
     """SHAC hyperparameters (defaults follow the paper's locomotion settings, scaled to small networks)."""
 
-    horizon: int = 32
+    horizon: int = 16
     """short horizon H: differentiable steps per window before the tape is cut"""
     num_envs: int = 64
     """number of parallel environments (CLI: --num-processes)"""
@@ -80,6 +80,10 @@ class SHACConfig:
     """discount factor"""
     gae_lambda: float = 0.95
     """lambda of the critic's TD(lambda) targets"""
+    critic_warmup_iterations: int = 15
+    """iterations (windows) in which the actor loss has no terminal value (reward of the window only) while the
+    critic already learns; on HumanoidFloat an untrained critic's gradient dominated the window's and drove the
+    head down (README)"""
     target_tau: float = 0.8
     """soft target update target <- (1 - tau) * target + tau * critic per iteration (SHAC's alpha = 1 - tau)"""
     actor_max_grad_norm: float = 1.0
@@ -100,6 +104,8 @@ class SHACConfig:
     def __post_init__(self):
         for name in ("horizon", "num_envs", "num_env_steps", "critic_iterations", "critic_num_mini_batch"):
             require(name, getattr(self, name), getattr(self, name) > 0, "must be a positive integer")
+        require("critic_warmup_iterations", self.critic_warmup_iterations, self.critic_warmup_iterations >= 0,
+                "must be >= 0")
         for name in ("actor_lr", "critic_lr", "actor_max_grad_norm", "critic_max_grad_norm"):
             require(name, getattr(self, name), getattr(self, name) > 0, "must be > 0")
         for name in ("gamma", "gae_lambda"):
@@ -125,12 +131,13 @@ def lambda_returns(rewards: torch.Tensor, next_values: torch.Tensor, termination
 
 def shac_rollout(env: DifferentiableVectorEnv, actor: GaussianActor, obs_normalizer: ObsNormalizer,
                  target_critic: Critic, obs: torch.Tensor, horizon: int, gamma: float,
-                 exploration_std: float = 0.0, update_normalizer: bool = True) -> dict:
+                 exploration_std: float = 0.0, update_normalizer: bool = True, terminal_value: bool = True) -> dict:
     """Roll ``horizon`` differentiable steps from ``obs`` (N, obs_dim) and build the SHAC actor loss.
 
     Returns ``actor_loss`` (scalar, with graph into the actor), detached (H, N) ``rewards``, ``next_values``
     (target-critic value of each successor, 0 after terminations), ``terminations``, ``dones``, the normalised
     observations ``obs`` (H, N, obs_dim), the last observation ``last_obs`` (with graph) and the per-step infos.
+    ``terminal_value=False`` leaves the critic's values out of the actor loss (``next_values`` are still returned).
     """
     space = env.single_action_space
     low = torch.as_tensor(space.low, dtype=torch.float32)
@@ -154,7 +161,8 @@ def shac_rollout(env: DifferentiableVectorEnv, actor: GaussianActor, obs_normali
         next_value = torch.where(term, torch.zeros(()), target_critic(obs_normalizer(successor)))
         segment_return = segment_return + discount * reward
         ends = done if t < horizon - 1 else torch.ones_like(done)
-        loss = loss - torch.where(ends, segment_return + gamma * discount * next_value, torch.zeros(())).sum()
+        tail = gamma * discount * next_value if terminal_value else torch.zeros(())
+        loss = loss - torch.where(ends, segment_return + tail, torch.zeros(())).sum()
         discount = torch.where(done, torch.ones(()), discount * gamma)
         segment_return = torch.where(done, torch.zeros(()), segment_return)
         for key, value in (("obs", obs_n), ("rewards", reward), ("next_values", next_value),
@@ -226,7 +234,8 @@ class SHAC:
             for group in opt.param_groups:
                 group["lr"] = lr * frac
         roll = shac_rollout(self.env, self.actor, self.obs_normalizer, self.target_critic, self._obs, cfg.horizon,
-                            cfg.gamma, cfg.exploration_std)
+                            cfg.gamma, cfg.exploration_std,
+                            terminal_value=self.iteration >= cfg.critic_warmup_iterations)
         self.actor_optimizer.zero_grad()
         roll["actor_loss"].backward()
         grad_norm = float(torch.nn.utils.clip_grad_norm_(self.actor.parameters(), cfg.actor_max_grad_norm))
