@@ -10,6 +10,7 @@ from taichi_swim.train.hybrid import Hybrid, HybridConfig
 from taichi_swim.train.networks import Critic, GaussianActor
 from taichi_swim.train.normalization import ObsNormalizer
 from taichi_swim.train.ppo import PPOConfig
+from taichi_swim.train import shac as shac_module
 from taichi_swim.train.shac import SHAC, DifferentiableVectorEnv, SHACConfig, lambda_returns, shac_rollout
 
 torch.set_num_threads(1)
@@ -25,7 +26,8 @@ def test_toy_env_implements_protocol():
 
 def test_shac_learns_point_mass():
     env = gym.make_vec(toy_envs.POINT_MASS_ID, num_envs=32)
-    cfg = SHACConfig(num_envs=32, horizon=16, num_env_steps=32 * 16 * 20, critic_iterations=8, actor_lr=5e-3, seed=0)
+    cfg = SHACConfig(num_envs=32, horizon=16, num_env_steps=32 * 16 * 20, critic_iterations=8, actor_lr=5e-3, seed=0,
+                     critic_warmup_iterations=0)
     shac = SHAC(env, cfg)
     before = evaluate_policy(env, shac.actor, shac.obs_normalizer, 16, deterministic=True, seed=123)["return_mean"]
     shac.learn()
@@ -85,6 +87,44 @@ def test_actor_loss_gradient_matches_hand_and_finite_difference(episode_steps, h
             down = loss_and_states()[0].item()
             actor.mean_net[0].bias[k] += eps
         assert (up - down) / (2 * eps) == pytest.approx(grad_b[k].item(), rel=1e-3, abs=1e-5)
+
+
+def test_critic_warmup_leaves_terminal_value_out_of_actor_loss(monkeypatch):
+    """Warm-up windows: the actor loss is the window's reward alone (the same whatever the critic), afterwards the
+    critic's terminal value enters it; the critic is trained in both."""
+    n, horizon = 4, 3
+    env = toy_envs.PointMassVecEnv(num_envs=n, max_episode_steps=20)
+    torch.manual_seed(0)
+    actor = GaussianActor(2, 2, hidden_sizes=())
+    normalizer = ObsNormalizer(2, enabled=False)
+    losses = {}
+    for bias in (0.0, 5.0):
+        torch.manual_seed(1)
+        critic = Critic(2, hidden_sizes=())  # the same weights for both biases
+        with torch.no_grad():
+            critic.net[0].bias.fill_(bias)
+        for terminal_value in (False, True):
+            roll = shac_rollout(env, actor, normalizer, critic, env.diff_reset(seed=0), horizon, 0.9,
+                                terminal_value=terminal_value)
+            losses[bias, terminal_value] = roll["actor_loss"].item()
+    assert losses[0.0, False] == pytest.approx(losses[5.0, False], abs=1e-7)
+    # with the critic a constant 5 larger, the loss drops by gamma^H * 5 per env, divided by H * N, summed over N
+    assert losses[0.0, True] - losses[5.0, True] == pytest.approx(0.9 ** horizon * 5 / horizon, rel=1e-4)
+
+    env = gym.make_vec(toy_envs.POINT_MASS_ID, num_envs=n)
+    shac = SHAC(env, SHACConfig(num_envs=n, horizon=horizon, num_env_steps=n * horizon * 3, critic_warmup_iterations=2,
+                                seed=0))
+    used = []
+
+    def spy(*args, **kwargs):
+        used.append(kwargs["terminal_value"])
+        return shac_rollout(*args, **kwargs)
+
+    monkeypatch.setattr(shac_module, "shac_rollout", spy)
+    critic_before = [p.clone() for p in shac.critic.parameters()]
+    shac.learn()
+    assert used == [False, False, True]
+    assert any(not torch.equal(a, b) for a, b in zip(critic_before, shac.critic.parameters()))
 
 
 def test_lambda_returns_limits():
