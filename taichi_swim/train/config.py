@@ -42,8 +42,9 @@ class RunConfig:
     """Run-level settings (what to train, where to write, how to log)."""
 
     algo: str = "ppo"
-    """training algorithm: ppo, grad (SHAC through the differentiable simulator) or hybrid (SHAC, then PPO);
-    grad/hybrid need the differentiable path, whose adjoint kernels Taichi 1.7 compiles very slowly (README)"""
+    """training algorithm: ppo, grad (SHAC through the differentiable simulator) or hybrid (SHAC for
+    --pretrain-steps, then PPO); on HumanoidFloat a SHAC env step costs ~7x a PPO one (the adjoint), and hybrid
+    did not beat PPO in equal wall-clock time (README), hence the ppo default"""
     env_name: str = DEFAULT_ENV
     """gymnasium id of the task ('module:Id' imports module first)"""
     save_dir: str = "trained-models"
