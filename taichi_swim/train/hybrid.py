@@ -19,8 +19,9 @@ from .shac import SHAC, SHACConfig
 class HybridConfig:
     """Hand-over settings of hybrid SHAC -> PPO training."""
 
-    pretrain_steps: int = 200_000
-    """env steps of SHAC pretraining before PPO takes over (part of num_env_steps)"""
+    pretrain_steps: int = 32_768
+    """env steps of SHAC pretraining before PPO takes over (part of num_env_steps); SHAC runs at ~145 env
+    steps/s on HumanoidFloat with grid water and 64 envs, so the default is ~4 min"""
     handover_log_std: float = -1.0
     """log-std of PPO's Gaussian policy at hand-over (the SHAC actor's mean is kept as is)"""
     handover_critic: bool = True
