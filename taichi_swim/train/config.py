@@ -44,7 +44,7 @@ class RunConfig:
     algo: str = "ppo"
     """training algorithm: ppo, grad (SHAC through the differentiable simulator) or hybrid (SHAC for
     --pretrain-steps, then PPO); on HumanoidFloat a SHAC env step costs ~7x a PPO one (the adjoint), and hybrid
-    did not beat PPO in equal wall-clock time (README), hence the ppo default"""
+    reached PPO's 10-minute return with at most 1.27x fewer env steps (README), hence the ppo default"""
     env_name: str = DEFAULT_ENV
     """gymnasium id of the task ('module:Id' imports module first)"""
     save_dir: str = "trained-models"
