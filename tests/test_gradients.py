@@ -1,10 +1,11 @@
 """Reverse-mode gradients through body, contacts and water against central finite differences (float64).
 
-Two compiled configurations (compiling Taichi's adjoint kernels is the expensive part, ~1-3 min each): a floating
-box with a two-link arm, floor contact and grid water, driven through ``control_step``; and the 23-DoF humanoid
-task env through ``diff_step`` (its reward, head height and forward displacement). Known kinks (limit activation, contact onset, the
-submerged-fraction clamps) are avoided by the chosen states: the body stays in contact or out of it for the
-whole horizon, away from joint limits and fully submerged.
+Three compiled configurations (compiling Taichi's adjoint kernels is the expensive part, ~1-3 min each): the
+floating box with a two-link arm alone for one simulation step; the same with floor contact and grid water,
+driven through ``control_step``; and the 23-DoF humanoid task env through ``diff_step`` (its reward, head height
+and forward displacement). Known kinks (limit activation, contact onset, the submerged-fraction clamps) are
+avoided by the chosen states: the body stays in contact or out of it for the whole horizon, away from joint
+limits and fully submerged.
 """
 import numpy as np
 import pytest

@@ -4,8 +4,9 @@ A control step maps (state, control, parameters) to the next state through ``ste
 ``ControlStep`` is a ``torch.autograd.Function`` around it: forward runs the fast kernels and keeps only its
 inputs (the state at the control-step boundary: checkpointing, memory O(H · state)); backward restores them,
 refills the control step's slots with the fast kernels and, step by step in reverse, recomputes the step's
-intermediates and runs the adjoints of the differentiable kernels (one kernel per stage and tree level). Chaining ``ControlStep`` over H steps is a differentiable rollout;
-torch's autograd takes care of the time axis across control steps.
+intermediates and runs the adjoints of the differentiable kernels (one kernel per stage and tree level).
+Chaining ``ControlStep`` over H steps is a differentiable rollout; torch's autograd takes care of the time axis
+across control steps.
 
 Known non-differentiable points (the gradient is that of one side): a joint entering its limit, the floor
 contact's normal force reaching zero at separation, a self-collision sphere pair starting to touch, a box face's
@@ -131,10 +132,7 @@ class DiffStepper:
     def default_drag(self) -> torch.Tensor:
         """The water's configured drag coefficient as a () tensor (0 without water)."""
         fluid = self.sim.fluid
-        if fluid is None:
-            return torch.tensor(0.0, dtype=self.dtype)
-        c = fluid.config
-        return torch.tensor(c.drag_coef if c.drag_model == "linear" else c.drag_cd, dtype=self.dtype)
+        return torch.tensor(0.0 if fluid is None else fluid.config.drag_parameter, dtype=self.dtype)
 
     def _zero_all_grads(self):
         sim = self.sim

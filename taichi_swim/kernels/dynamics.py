@@ -153,20 +153,19 @@ class Simulator:
 
     @ti.func
     def _floor_contact_corner(self, e, g, k):
-        """Penalty contact of corner k (0..7) of geom g's box with the floor plane, if the corner is near it
-        (``corner_near``; the differentiable kernel reads the flag so that far corners cost nothing in reverse)."""
+        """Penalty contact of corner k (0..7) of geom g's box with the floor plane. Callers run it only for corners
+        flagged in ``corner_near`` (so far corners cost nothing, in reverse too)."""
         m = self.model
         b, corner, pen = self._corner(e, g, k)
-        if pen > -CONTACT_CUTOFF_WIDTHS * m.params.contact_width:
-            vel = self._point_velocity(e, b, corner)
-            depth = softplus(pen, m.params.contact_width)
-            fn = ti.max(m.params.contact_stiffness * depth
-                        - m.params.contact_damping * vel[2] * sigmoid(pen, m.params.contact_width), 0.0)
-            vt = ti.Vector([vel[0], vel[1], 0.0])
-            ft = -m.params.contact_friction * fn * vt / ti.sqrt(vt.norm_sqr() + m.params.contact_slip_velocity ** 2)
-            force = ft + ti.Vector([0.0, 0.0, fn])
-            self.ext_f[e, b] += force
-            self.ext_t[e, b] += (corner - self.pw[e, b]).cross(force)
+        vel = self._point_velocity(e, b, corner)
+        depth = softplus(pen, m.params.contact_width)
+        fn = ti.max(m.params.contact_stiffness * depth
+                    - m.params.contact_damping * vel[2] * sigmoid(pen, m.params.contact_width), 0.0)
+        vt = ti.Vector([vel[0], vel[1], 0.0])
+        ft = -m.params.contact_friction * fn * vt / ti.sqrt(vt.norm_sqr() + m.params.contact_slip_velocity ** 2)
+        force = ft + ti.Vector([0.0, 0.0, fn])
+        self.ext_f[e, b] += force
+        self.ext_t[e, b] += (corner - self.pw[e, b]).cross(force)
 
     @ti.func
     def _pair(self, e, k):

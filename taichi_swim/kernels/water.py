@@ -91,6 +91,11 @@ class WaterConfig:
              "must be a positive integer")
 
     @property
+    def drag_parameter(self) -> float:
+        """Coefficient of the configured drag law: drag_coef [N s/m^3] (linear) or drag_cd (quadratic)."""
+        return self.drag_coef if self.drag_model == "linear" else self.drag_cd
+
+    @property
     def dx(self) -> float:
         """Cell size (m)."""
         return self.extent / self.resolution
@@ -461,7 +466,7 @@ class WaterGrid:
 
     def reset_drag(self) -> None:
         """Drag coefficient back to the config's value (drag_coef, or drag_cd for the quadratic law)."""
-        self.drag[None] = self.config.drag_coef if self.config.drag_model == "linear" else self.config.drag_cd
+        self.drag[None] = self.config.drag_parameter
 
     def zero_grads(self) -> None:
         """Zero every gradient field."""
