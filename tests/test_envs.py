@@ -82,6 +82,24 @@ def test_time_outs_are_truncations_with_final_observation():
     env.close()
 
 
+def test_staggered_reset_spreads_the_first_time_outs_over_the_batch():
+    env = SwimVectorEnv(8, water="flat", episode_length=6)
+    env.reset(seed=0, options={"stagger": True})
+    start = env.elapsed.copy()
+    assert start.min() >= 0 and start.max() < 6 and len(set(start.tolist())) > 1
+    first_time_out = np.full(8, -1)
+    for step in range(6):
+        _, _, term, trunc, _ = env.step(np.zeros((8, 23)))
+        assert not term.any()
+        first_time_out[trunc & (first_time_out < 0)] = step
+    np.testing.assert_array_equal(first_time_out, 5 - start)      # truncated after the remaining steps
+    with pytest.raises(ValueError, match="unknown.*'elapsed'"):
+        env.reset(options={"elapsed": 3})
+    env.reset(seed=0)
+    assert np.all(env.elapsed == 0)
+    env.close()
+
+
 def test_invalid_actions_raise_or_are_zeroed_without_poisoning_state():
     env = SwimVectorEnv(N, water="flat")
     env.reset(seed=0)

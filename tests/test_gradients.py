@@ -19,6 +19,7 @@ from taichi_swim.kernels.water import WaterConfig
 from models import chain_spec
 
 N = 2
+SINKING_MASS_SCALE = 3.0    # the box and arm weigh 406 N against 168 N of buoyancy: they rest on the pool floor
 
 
 @pytest.fixture(scope="module")
@@ -31,17 +32,69 @@ def stepper():
     return DiffStepper(sim)
 
 
+@pytest.fixture(scope="module")
+def flat_stepper():
+    """The same floating box and arm in flat water (the assignment's plane): backward restores the window's saved
+    slots instead of refilling them."""
+    spec = chain_spec([(1.0, 0.3, 0.08), (0.8, 0.25, 0.08)], floating=True, root_box=(12.0, (0.3, 0.3, 0.15)),
+                      root_pos=(0, 0, 1.0), axis=(0.3, 1.0, 0.2), damping=0.5)
+    spec.joint_max_torque[:] = 20.0
+    params = SimParams(position_control=True, floor=True, self_collision=False)
+    sim = pool.acquire(spec, params, N, 11, WaterConfig(mode="flat", dt=params.dt), requires_grad=True)
+    return DiffStepper(sim)
+
+
 def start_state(stepper, z, rng):
     sim = stepper.sim
     q = torch.tensor(np.tile(sim.default_q(), (N, 1)))
     q[:, 2] = z
     q[:, 7:] = torch.tensor(rng.uniform(-0.4, 0.4, (N, 2)))
     qd = torch.tensor(rng.normal(scale=0.2, size=(N, sim.model.nv)))
+    if not stepper.water_fields:
+        return [q, qd]
     R = sim.fluid.R
     eta = torch.tensor(rng.normal(scale=0.005, size=(N, R, R)))
     zeros = [torch.zeros(N, R + 1, R, dtype=torch.float64), torch.zeros(N, R, R + 1, dtype=torch.float64),
              torch.zeros(N, R, R, dtype=torch.float64)]
     return [q, qd, eta] + zeros
+
+
+def lowest_corner(stepper, q) -> np.ndarray:
+    """Lowest box-corner height of each env's body at generalised positions q (N, nq) [m]."""
+    sim, m = stepper.sim, stepper.sim.model
+    sim.set_state(0, q.numpy(), np.zeros((N, m.nv)))
+    sim.kinematics(0)
+    pw, Rw = sim.body_poses()
+    body, pos, rot, half = (f.to_numpy() for f in (m.geom_body, m.geom_pos, m.geom_rot, m.geom_half))
+    signs = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, 8).T
+    low = np.full(N, np.inf)
+    for g in range(m.ng):
+        local = pos[g] + (signs * half[g]) @ rot[g].T                           # (8, 3) in the body frame
+        world = pw[:, body[g], None, :] + np.einsum("nij,kj->nki", Rw[:, body[g]], local)
+        low = np.minimum(low, world[..., 2].min(axis=1))
+    return low
+
+
+def on_the_floor(stepper, state, depth=0.003):
+    """``state`` with the arm raised (first joint + pi) and each env's body lowered so that its lowest corner is
+    ``depth`` [m] in the floor: the box lies on the floor, the arm above it."""
+    q = state[0].clone()
+    q[:, 7] += np.pi
+    q[:, 2] -= torch.from_numpy(lowest_corner(stepper, q) + depth)
+    return [q] + list(state[1:])
+
+
+def assert_stays_on_the_floor(stepper, state, targets, mass_scale, max_torque):
+    """Every env's body rests on the floor at every control step: its lowest corner stays within 5 contact
+    widths (5 mm, the softplus contact's force there is ~0.1 N and rising steeply) of the floor, so the rollout
+    tests contact, not a body thrown off the floor."""
+    tau = torch.zeros(N, 2, dtype=torch.float64)
+    width = stepper.sim.model.params.contact_width
+    with torch.no_grad():
+        for target in targets:
+            state, _, _ = control_step(stepper, state, tau, target, mass_scale, max_torque)
+            low = lowest_corner(stepper, state[0])
+            assert (low < 5 * width).all(), f"the body left the floor: lowest corners {low} m"
 
 
 def rollout_loss(stepper, state, targets, mass_scale, max_torque, weights, drag=None):
@@ -121,13 +174,43 @@ def test_one_control_step_with_water(stepper):
 
 def test_sixteen_control_steps_with_floor_contact_and_water(stepper):
     rng = np.random.default_rng(1)
-    state = start_state(stepper, 0.05, rng)          # box pressed into the floor, under 2 m of water
+    state = on_the_floor(stepper, start_state(stepper, 0.0, rng))    # lying on the floor under 2 m of water
     weights = [torch.zeros_like(s) for s in state]
-    targets = torch.tensor(rng.uniform(-0.3, 0.3, (16, N, 2)))
-    ms, mt = torch.tensor(1.0, dtype=torch.float64), torch.full((2,), 20.0, dtype=torch.float64)
+    targets = state[0][:, 7:] + torch.tensor(rng.uniform(-0.3, 0.3, (16, N, 2)))   # PD about the start pose
+    ms, mt = torch.tensor(SINKING_MASS_SCALE, dtype=torch.float64), torch.full((2,), 20.0, dtype=torch.float64)
+
+    assert_stays_on_the_floor(stepper, state, targets, ms, mt)
 
     def f(targets, ms):
         return rollout_loss(stepper, state, list(targets), ms, mt, weights)
+    check_directional(f, [targets, ms], ["actions", "mass_scale"], rng)
+
+
+def test_flat_water_backward_from_saved_window_matches_refill_and_finite_differences(flat_stepper, monkeypatch):
+    """Flat water: 16 control steps with floor contact, the backward restoring each window's saved slots. Its
+    gradient equals the one of refilling the slots with the fast kernels, and matches finite differences."""
+    rng = np.random.default_rng(5)
+    state = on_the_floor(flat_stepper, start_state(flat_stepper, 0.0, rng))
+    weights = [torch.zeros_like(s) for s in state]
+    targets = state[0][:, 7:] + torch.tensor(rng.uniform(-0.3, 0.3, (16, N, 2)))   # PD about the start pose
+    ms, mt = torch.tensor(SINKING_MASS_SCALE, dtype=torch.float64), torch.full((2,), 20.0, dtype=torch.float64)
+
+    assert_stays_on_the_floor(flat_stepper, state, targets, ms, mt)
+
+    def f(targets, ms):
+        return rollout_loss(flat_stepper, state, list(targets), ms, mt, weights)
+
+    def gradient():
+        x = targets.clone().requires_grad_(True)
+        f(x, ms).backward()
+        return x.grad
+    saved = gradient()
+    assert flat_stepper.capture_window(), "flat water should save the window's slots"
+    monkeypatch.setattr(flat_stepper, "capture_window", lambda: [])
+    refilled = gradient()
+    monkeypatch.undo()
+    assert saved.abs().max() > 0
+    assert torch.allclose(saved, refilled, rtol=1e-12, atol=0), (saved - refilled).abs().max()
     check_directional(f, [targets, ms], ["actions", "mass_scale"], rng)
 
 

@@ -140,6 +140,8 @@ class SwimVectorEnv(VectorEnv):
     Episodes end by time-out only (``truncated``) unless the simulation blows up: that env is reset and
     flagged (``info["blown_up"]``, ``terminated``). Autoreset is same-step: the returned observation of a
     finished env is its new episode's first; ``info["final_obs"]`` holds the last one.
+    ``reset(options={"stagger": True})`` starts each env's first episode at a random elapsed step in
+    [0, episode_length), so that the batch's time-outs (truncations) are spread over time rather than all at once.
     """
 
     metadata = {"render_modes": ["rgb_array"], "autoreset_mode": AutoresetMode.SAME_STEP, "render_fps": 48}
@@ -193,6 +195,12 @@ class SwimVectorEnv(VectorEnv):
             self.action_space.seed(seed)
             self.observation_space.seed(seed)
         self._reset_envs(np.arange(self.num_envs))
+        options = options or {}
+        unknown = set(options) - {"stagger"}
+        if unknown:
+            raise ValueError(f"reset options: unknown {sorted(unknown)} (known: 'stagger')")
+        if options.get("stagger"):
+            self.elapsed[:] = self._rng.integers(0, self.config.episode_length, self.num_envs)
         obs, _ = self._observe()
         self._last_obs = obs
         return obs.astype(np.float32), {}

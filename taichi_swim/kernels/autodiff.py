@@ -1,10 +1,12 @@
 """Reverse-mode gradients of control steps through body, contacts and water, bridged to torch.
 
 A control step maps (state, control, parameters) to the next state through ``steps`` simulation steps.
-``ControlStep`` is a ``torch.autograd.Function`` around it: forward runs the fast kernels and keeps only its
-inputs (the state at the control-step boundary: checkpointing, memory O(H · state)); backward restores them,
-refills the control step's slots with the fast kernels and, step by step in reverse, recomputes the step's
-intermediates and runs the adjoints of the differentiable kernels (one kernel per stage and tree level).
+``ControlStep`` is a ``torch.autograd.Function`` around it: forward runs the fast kernels and keeps its inputs
+(the state at the control-step boundary: checkpointing, memory O(H · state)) and, without a water grid, the body
+states of the window's simulation steps (``DiffStepper.capture_window``, a few kB per env). Backward restores
+them (with a water grid, whose slots would cost ~300 kB per env, it refills the window with the fast kernels
+instead) and, step by step in reverse, recomputes the step's intermediates and runs the adjoints of the
+differentiable kernels (one kernel per stage and tree level).
 Chaining ``ControlStep`` over H steps is a differentiable rollout; torch's autograd takes care of the time axis
 across control steps.
 
@@ -16,6 +18,7 @@ the water (smoothed over 1 mm).
 """
 from __future__ import annotations
 
+import numpy as np
 import taichi as ti
 import torch
 
@@ -95,12 +98,38 @@ class DiffStepper:
         self.sim.steps(0, self.steps)
         return self.read_output()
 
-    def backward(self, state, control, params, grads):
-        """Vector-Jacobian product of one control step. ``grads`` match ``read_output``'s tensors (None = 0).
+    def capture_window(self) -> list[torch.Tensor]:
+        """After ``forward``: what ``backward`` needs of the window's slots so it need not rerun them, as tensors
+        [q (T+1, N, nq), qd (T+1, N, nv), fluid force and torque (R, N, nb, 3) at the R fluid-refresh steps
+        whose value later steps hold]. Empty with a water grid (its slots are refilled instead)."""
+        if self.water_fields:
+            return []
+        sim = self.sim
+        window = [torch.from_numpy(sim.q.to_numpy()), torch.from_numpy(sim.qd.to_numpy())]
+        if sim.refresh_every > 1:
+            window += [torch.from_numpy(f.to_numpy()[0:self.steps:sim.refresh_every])
+                       for f in (sim.fluid_f, sim.fluid_t)]
+        return window
+
+    def _restore_window(self, window: list[torch.Tensor]) -> None:
+        sim = self.sim
+        sim.q.from_numpy(window[0].numpy())
+        sim.qd.from_numpy(window[1].numpy())
+        if sim.refresh_every > 1:
+            held = np.minimum(np.arange(sim.T) // sim.refresh_every, len(window[2]) - 1)
+            sim.fluid_f.from_numpy(window[2].numpy()[held])
+            sim.fluid_t.from_numpy(window[3].numpy()[held])
+
+    def backward(self, state, control, params, grads, window=None):
+        """Vector-Jacobian product of one control step. ``grads`` match ``read_output``'s tensors (None = 0);
+        ``window``: ``capture_window()`` of this step's forward (empty or None: refill the slots).
         Returns gradients of (state..., tau, target, mass_scale, max_torque, drag)."""
         sim, T = self.sim, self.steps
         self.load(state, control, params)
-        sim.steps(0, T)                          # refill every slot of the window (fast kernels)
+        if window:
+            self._restore_window(window)
+        else:
+            sim.steps(0, T)                      # refill every slot of the window (fast kernels)
         self._zero_all_grads()
         nstate = 2 + len(self.water_fields)
         g_state, g_pw, g_Rw = grads[:nstate], grads[nstate], grads[nstate + 1]
@@ -152,16 +181,19 @@ class ControlStep(torch.autograd.Function):
         state, (tau, target, mass_scale, max_torque, drag) = inputs[:nstate], inputs[nstate:]
         ctx.stepper = stepper
         ctx.nstate = nstate
-        ctx.save_for_backward(*inputs)
         outputs = stepper.forward(state, (tau, target), (mass_scale, max_torque, drag))
+        window = stepper.capture_window() if any(ctx.needs_input_grad) else []
+        ctx.save_for_backward(*inputs, *window)
+        ctx.ninputs = len(inputs)
         return tuple(o.to(stepper.dtype) for o in outputs)
 
     @staticmethod
     def backward(ctx, *grads):
-        inputs = ctx.saved_tensors
+        saved = ctx.saved_tensors
         stepper, nstate = ctx.stepper, ctx.nstate
+        inputs, window = saved[:ctx.ninputs], list(saved[ctx.ninputs:])
         state, (tau, target, mass_scale, max_torque, drag) = inputs[:nstate], inputs[nstate:]
-        g = stepper.backward(state, (tau, target), (mass_scale, max_torque, drag), grads)
+        g = stepper.backward(state, (tau, target), (mass_scale, max_torque, drag), grads, window)
         return (None, *[x.to(i.dtype).reshape(i.shape) for x, i in zip(g, inputs)])
 
 

@@ -74,6 +74,10 @@ class PPOConfig:
     humanoid tumble and sink at that std, std 1 with actions clipped to [-1, 1] saturates more joints)"""
     adam_eps: float = 1e-5
     """Adam epsilon"""
+    stagger_episodes: bool = True
+    """start the envs' first episodes at random elapsed steps (the env's reset option 'stagger', ignored by envs
+    without it), so that time-outs and episode phases are spread over the batch instead of all envs being at the
+    same step of their episodes in every rollout"""
     seed: int = 1
     """seed of torch and of the env resets"""
 
@@ -237,7 +241,7 @@ class PPO:
 
     def reset_env(self, seed: int | None) -> None:
         """Reset all envs and the per-episode bookkeeping."""
-        obs, _ = self.env.reset(seed=seed)
+        obs, _ = self.env.reset(seed=seed, options={"stagger": True} if self.cfg.stagger_episodes else None)
         self._obs = torch.as_tensor(to_numpy(obs), dtype=torch.float32).reshape(self.num_envs, -1)
         self._pending_reset = np.zeros(self.num_envs, dtype=bool)  # NEXT_STEP: next step of these envs only resets
         self._ep_return = np.zeros(self.num_envs)
