@@ -22,8 +22,9 @@ class HybridConfig:
     pretrain_steps: int = 32_768
     """env steps of SHAC pretraining before PPO takes over (part of num_env_steps); SHAC runs at ~145 env
     steps/s on HumanoidFloat with grid water and 64 envs, so the default is ~4 min"""
-    handover_log_std: float = -1.0
-    """log-std of PPO's Gaussian policy at hand-over (the SHAC actor's mean is kept as is)"""
+    handover_log_std: float = -2.5
+    """log-std of PPO's Gaussian policy at hand-over (the SHAC actor's mean is kept as is; PPO's own initial
+    log-std is also -2.5: larger exploration noise makes the humanoid tumble and undoes the pretraining)"""
     handover_critic: bool = True
     """start PPO from SHAC's critic; PPO's reward normalisation is then off so the critic's scale stays valid"""
 

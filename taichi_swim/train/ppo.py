@@ -69,9 +69,10 @@ class PPOConfig:
     """hidden layer sizes of actor and critic MLPs"""
     activation: str = "tanh"
     """hidden activation: tanh, relu or elu"""
-    log_std_init: float = -0.5
-    """initial log standard deviation of the Gaussian policy (-0.5: std 0.61; random torques already make the
-    humanoid tumble and sink at that std, std 1 with actions clipped to [-1, 1] saturates more joints)"""
+    log_std_init: float = -2.5
+    """initial log standard deviation of the Gaussian policy (-2.5: std 0.08, i.e. torques of ~8 % of the maximum;
+    on HumanoidFloat larger random torques make the humanoid tumble and sink, and 6-minute runs ranked
+    -2.5 > -2.0 > -3.0 > -1.5 > -0.5, README)"""
     adam_eps: float = 1e-5
     """Adam epsilon"""
     stagger_episodes: bool = True
