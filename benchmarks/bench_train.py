@@ -21,6 +21,7 @@ is reported as ``<algo>: not available (reason)``.
 """
 import argparse
 import csv
+import json
 import math
 import os
 import shlex
@@ -114,7 +115,7 @@ class EvalEnvs:
     def get(self, env_name: str, kwargs: dict):
         from taichi_swim.train.config import make_env
 
-        key = (env_name, tuple(sorted(kwargs.items())))
+        key = (env_name, json.dumps(kwargs, sort_keys=True, default=str))    # kwargs may hold dicts
         if key not in self.envs:
             self.envs[key] = make_env(env_name, self.num_envs, kwargs)
         return self.envs[key]

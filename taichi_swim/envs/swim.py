@@ -20,19 +20,20 @@ from ..kernels.articulation import SimParams
 from ..kernels.water import WaterConfig
 from ..urdf import humanoid_spec
 
-REWARD_TERMS = ("head_above_water", "surface_distance", "rise", "upright", "forward_velocity", "joint_velocity",
-                "joint_limit", "torque", "alive")
+REWARD_TERMS = ("head_above_water", "head_clearance", "surface_distance", "rise", "upright", "forward_velocity",
+                "joint_velocity", "joint_limit", "torque", "alive")
 
 REWARD_PRESETS = {
-    "float": dict(head_above_water=1.0, surface_distance=1.0, rise=1.0, upright=0.2, forward_velocity=0.0,
-                  joint_velocity=0.05, joint_limit=0.05, torque=0.05, alive=0.0),
-    "float_sparse": dict(head_above_water=1.0, surface_distance=0.0, rise=0.0, upright=0.0, forward_velocity=0.0,
-                         joint_velocity=0.0, joint_limit=0.0, torque=0.0, alive=0.0),
-    "forward": dict(head_above_water=0.5, surface_distance=0.5, rise=0.5, upright=0.1, forward_velocity=1.0,
-                    joint_velocity=0.05, joint_limit=0.05, torque=0.05, alive=0.0),
+    "float": dict(head_above_water=1.0, head_clearance=0.0, surface_distance=1.0, rise=1.0, upright=0.2,
+                  forward_velocity=0.0, joint_velocity=0.05, joint_limit=0.05, torque=0.05, alive=0.0),
+    "float_sparse": dict(head_above_water=1.0, head_clearance=0.0, surface_distance=0.0, rise=0.0, upright=0.0,
+                         forward_velocity=0.0, joint_velocity=0.0, joint_limit=0.0, torque=0.0, alive=0.0),
+    "forward": dict(head_above_water=0.5, head_clearance=0.0, surface_distance=0.5, rise=0.5, upright=0.1,
+                    forward_velocity=1.0, joint_velocity=0.05, joint_limit=0.05, torque=0.05, alive=0.0),
 }
 
 HEAD_OFFSET = (0.0, 0.0, 0.19)      # head centre in the torso frame (m)
+HEAD_CLEARANCE = 0.15               # head height above the surface where the head_clearance term saturates (m)
 END_EFFECTORS = ("right_foot", "left_foot", "right_hand", "left_hand")
 
 
@@ -128,7 +129,8 @@ class SwimVectorEnv(VectorEnv):
 
     Reward: the weighted sum of named terms, each bounded in [-1, 1] (``info["reward_<term>"]`` holds the
     weighted terms, which add up exactly to the reward): head_above_water (smooth indicator of the head
-    centre above the local surface), surface_distance (−depth of the head below the surface, clipped to 1 m),
+    centre above the local surface), head_clearance (height of the head centre above the surface, clipped to
+    [0, 0.15 m], / 0.15), surface_distance (−depth of the head below the surface, clipped to 1 m),
     rise (torso upward velocity, clipped to ±1 m/s, while the head is under water),
     upright (torso z axis · world z), forward_velocity (torso x velocity, clipped to ±1 m/s), joint_velocity
     (−mean (q̇/10)², clipped), joint_limit (−share of joints in the outer 5 % of their range), torque
@@ -494,6 +496,7 @@ def reward_terms(parts, torque_ratio, lower, upper):
     near_limit = ((q - lower) < 0.05 * span) | ((upper - q) < 0.05 * span)
     return {
         "head_above_water": torch.sigmoid((head_rel / 0.02).clamp(-50, 50)),
+        "head_clearance": head_rel.clamp(0.0, HEAD_CLEARANCE) / HEAD_CLEARANCE,
         "surface_distance": -(-head_rel).clamp(0.0, 1.0),
         "rise": parts["vel"][:, 2].clamp(-1.0, 1.0) * torch.sigmoid((-head_rel / 0.02).clamp(-50, 50)),
         "upright": parts["up"],
