@@ -172,17 +172,23 @@ def test_one_control_step_with_water(stepper):
                       ["q", "qd", "eta", "target", "mass_scale", "max_torque", "drag_coef"], rng)
 
 
-def test_sixteen_control_steps_with_floor_contact_and_water(stepper):
-    rng = np.random.default_rng(1)
-    state = on_the_floor(stepper, start_state(stepper, 0.0, rng))    # lying on the floor under 2 m of water
+def floor_rollout(stepper, rng):
+    """Loss f(targets, ms) of 16 control steps of the box lying on the floor under 2 m of water (PD targets about
+    the start pose, checked to keep it on the floor), with its inputs (targets (16, N, 2), mass scale)."""
+    state = on_the_floor(stepper, start_state(stepper, 0.0, rng))
     weights = [torch.zeros_like(s) for s in state]
-    targets = state[0][:, 7:] + torch.tensor(rng.uniform(-0.3, 0.3, (16, N, 2)))   # PD about the start pose
+    targets = state[0][:, 7:] + torch.tensor(rng.uniform(-0.3, 0.3, (16, N, 2)))
     ms, mt = torch.tensor(SINKING_MASS_SCALE, dtype=torch.float64), torch.full((2,), 20.0, dtype=torch.float64)
-
     assert_stays_on_the_floor(stepper, state, targets, ms, mt)
 
     def f(targets, ms):
         return rollout_loss(stepper, state, list(targets), ms, mt, weights)
+    return f, targets, ms
+
+
+def test_sixteen_control_steps_with_floor_contact_and_water(stepper):
+    rng = np.random.default_rng(1)
+    f, targets, ms = floor_rollout(stepper, rng)
     check_directional(f, [targets, ms], ["actions", "mass_scale"], rng)
 
 
@@ -190,15 +196,7 @@ def test_flat_water_backward_from_saved_window_matches_refill_and_finite_differe
     """Flat water: 16 control steps with floor contact, the backward restoring each window's saved slots. Its
     gradient equals the one of refilling the slots with the fast kernels, and matches finite differences."""
     rng = np.random.default_rng(5)
-    state = on_the_floor(flat_stepper, start_state(flat_stepper, 0.0, rng))
-    weights = [torch.zeros_like(s) for s in state]
-    targets = state[0][:, 7:] + torch.tensor(rng.uniform(-0.3, 0.3, (16, N, 2)))   # PD about the start pose
-    ms, mt = torch.tensor(SINKING_MASS_SCALE, dtype=torch.float64), torch.full((2,), 20.0, dtype=torch.float64)
-
-    assert_stays_on_the_floor(flat_stepper, state, targets, ms, mt)
-
-    def f(targets, ms):
-        return rollout_loss(flat_stepper, state, list(targets), ms, mt, weights)
+    f, targets, ms = floor_rollout(flat_stepper, rng)
 
     def gradient():
         x = targets.clone().requires_grad_(True)

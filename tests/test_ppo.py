@@ -122,7 +122,9 @@ def test_sync_vector_env_rollout_masks_reset_steps(mode):
 
 def test_ppo_learns_point_mass():
     env = gym.make_vec(toy_envs.POINT_MASS_ID, num_envs=16)
-    cfg = PPOConfig(num_envs=16, num_steps=64, num_env_steps=16 * 64 * 10, num_mini_batch=4, lr=3e-3, seed=0)
+    # log-std 0 (std 1): the point mass needs exploration; the default -2.5 is tuned for HumanoidFloat
+    cfg = PPOConfig(num_envs=16, num_steps=64, num_env_steps=16 * 64 * 10, num_mini_batch=4, lr=3e-3, seed=0,
+                    log_std_init=0.0)
     ppo = PPO(env, cfg)
     before = evaluate_policy(env, ppo.actor, ppo.obs_normalizer, 16, deterministic=True, seed=123)["return_mean"]
     ppo.learn()
