@@ -66,6 +66,10 @@ class DiffStepper:
         self._set_slot(sim.qd, 0, qd)
         for f, x in zip(self.water_fields, water):
             self._set_slot(f, 0, x)
+        self._load_control(control, params)
+
+    def _load_control(self, control, params) -> None:
+        sim = self.sim
         tau, target = control
         sim.tau.from_numpy(tau.detach().cpu().numpy())
         sim.target.from_numpy(target.detach().cpu().numpy())
@@ -125,10 +129,11 @@ class DiffStepper:
         ``window``: ``capture_window()`` of this step's forward (empty or None: refill the slots).
         Returns gradients of (state..., tau, target, mass_scale, max_torque, drag)."""
         sim, T = self.sim, self.steps
-        self.load(state, control, params)
         if window:
-            self._restore_window(window)
+            self._load_control(control, params)
+            self._restore_window(window)         # slot 0 of the window is ``state``
         else:
+            self.load(state, control, params)
             sim.steps(0, T)                      # refill every slot of the window (fast kernels)
         self._zero_all_grads()
         nstate = 2 + len(self.water_fields)
