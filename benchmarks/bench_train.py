@@ -138,7 +138,7 @@ def evaluate_run(run_dir: Path, envs: EvalEnvs, num_trajs: int, seed: int, budge
     ``budget`` seconds of the run's wall clock, on the env configuration the run trained with."""
     from taichi_swim.evaluate import evaluate_policy, load_policy
     from taichi_swim.train.checkpoint import load_checkpoint
-    from taichi_swim.train.config import evaluation_kwargs, settings_from_saved
+    from taichi_swim.train.config import settings_from_saved
 
     wall = {int(r["iteration"]): float(r["wall_time"]) for r in read_progress(run_dir)}
     rows = []
@@ -149,7 +149,7 @@ def evaluate_run(run_dir: Path, envs: EvalEnvs, num_trajs: int, seed: int, budge
             continue
         actor, normalizer, config = load_policy(path)
         settings = settings_from_saved(config)
-        env = envs.get(settings.run.env_name, evaluation_kwargs(settings.env_kwargs))
+        env = envs.get(settings.run.env_name, settings.env_kwargs)
         result = evaluate_policy(env, actor, normalizer, num_trajs, deterministic=True, seed=seed + 10_000)
         phase = payload["trainer"].get("phase")
         rows.append(dict(checkpoint=path.stem + (f" [{phase}]" if phase else ""), iteration=payload["iteration"],

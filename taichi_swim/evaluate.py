@@ -15,7 +15,7 @@ import torch
 from gymnasium.vector import AutoresetMode
 
 from taichi_swim.train.checkpoint import CheckpointError, CheckpointManager, load_checkpoint
-from taichi_swim.train.config import ConfigError, env_kwargs, evaluation_kwargs, make_env, settings_from_saved
+from taichi_swim.train.config import ConfigError, env_kwargs, make_env, settings_from_saved
 from taichi_swim.train.networks import GaussianActor
 from taichi_swim.train.normalization import ObsNormalizer
 from taichi_swim.train.ppo import add_sums, get_autoreset_mode, info_sums, to_numpy
@@ -101,8 +101,7 @@ def main(argv=None) -> int:
     parser.add_argument("--env-name", default=None, help="gymnasium id (default: the one the policy was trained on)")
     parser.add_argument("--using-torque-ctrl", type=int, choices=(0, 1), default=None,
                         help="1: control_mode='torque', 0: 'position' (default: as in training; the water model "
-                             "and env options are always those of training, except that training aids such as "
-                             "start_height_spread are off)")
+                             "and env options are always those of training)")
     parser.add_argument("--seed", type=int, default=None, help="seed of the env resets")
     args = parser.parse_args(argv)
     if args.num_trajs < 1:
@@ -113,7 +112,7 @@ def main(argv=None) -> int:
         actor, normalizer, config = load_policy(path)
         trained = settings_from_saved(config)
         env_name = args.env_name or trained.run.env_name
-        kwargs = evaluation_kwargs(trained.env_kwargs)     # as in training, minus the training aids
+        kwargs = trained.env_kwargs     # control mode, water and env options as in training
         kwargs.update(env_kwargs(args.using_torque_ctrl))
         env = make_env(env_name, args.num_envs or min(args.num_trajs, 16), kwargs)
     except (CheckpointError, ConfigError) as exc:

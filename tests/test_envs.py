@@ -70,25 +70,6 @@ def test_zero_noise_reset_is_exactly_the_start_state():
     env.close()
 
 
-def test_start_height_spread_draws_start_heights_at_every_reset_and_evaluation_turns_it_off():
-    from taichi_swim.train.config import evaluation_kwargs
-
-    env = SwimVectorEnv(64, water="flat", episode_length=2, start_height_spread=0.6)
-    env.reset(seed=3)
-    z = env.sim.get_q(0)[:, 2]
-    assert z.min() >= 1.3 and z.max() <= 1.9 and z.max() - z.min() > 0.4       # uniform over [1.3, 1.9]
-    for _ in range(2):
-        env.step(np.zeros((64, 23)))                                             # time-out: autoreset
-    z_again = env.sim.get_q(0)[:, 2]
-    assert z_again.min() >= 1.3 and z_again.max() <= 1.9 and not np.allclose(z_again, z)
-    env.close()
-    kwargs = {"water": "flat", "start_height_spread": 0.6}
-    assert evaluation_kwargs(kwargs) == {"water": "flat", "start_height_spread": 0.0}
-    assert evaluation_kwargs({"water": "flat"}) == {"water": "flat"}
-    with pytest.raises(ValueError, match="start_height_spread"):
-        SwimVectorEnv(1, water="flat", start_height_spread=-0.1)
-
-
 def test_time_outs_are_truncations_with_final_observation():
     env = SwimVectorEnv(N, water="flat", episode_length=5)
     env.reset(seed=0)

@@ -67,10 +67,6 @@ class SwimConfig:
     """body weight scale (1.05 = the assignment's +5 % task)"""
     start_height: float | None = None
     """torso start height [m]; default 1.3 (float) or 1.75 (forward)"""
-    start_height_spread: float = 0.0
-    """training aid: each reset draws the torso start height uniformly from [start, start + spread] [m], so that
-    some episodes begin near the surface and the hold is practised from the first updates (like the high-bar
-    task's spread start poses); evaluation always uses the fixed start (spread 0)"""
     reset_noise_q: float = 0.01
     """uniform noise on joint angles at reset [rad]"""
     reset_noise_qd: float = 0.1
@@ -96,7 +92,7 @@ class SwimConfig:
         need(self.control_skip % self.fluid_refresh == 0, "fluid_refresh", "must divide control_skip")
         for name in ("action_scale", "mass_scale", "drag_coef", "blowup_velocity"):
             need(math.isfinite(getattr(self, name)) and getattr(self, name) > 0, name, "must be finite and > 0")
-        for name in ("reset_noise_q", "reset_noise_qd", "water_damping", "torque_speed_limit", "start_height_spread"):
+        for name in ("reset_noise_q", "reset_noise_qd", "water_damping", "torque_speed_limit"):
             need(math.isfinite(getattr(self, name)) and getattr(self, name) >= 0, name, "must be finite and >= 0")
         need(self.invalid_action in ("raise", "zero"), "invalid_action", "must be 'raise' or 'zero'")
         need(self.reward_preset is None or self.reward_preset in REWARD_PRESETS, "reward_preset",
@@ -219,8 +215,6 @@ class SwimVectorEnv(VectorEnv):
         c = self.config
         q = np.tile(self.sim.default_q(), (n, 1))
         q[:, :3] = (0.0, 0.0, c.torso_start)
-        if c.start_height_spread > 0:
-            q[:, 2] += self._rng.uniform(0.0, c.start_height_spread, n)
         q[:, 3:7] = (1.0, 0.0, 0.0, 0.0)
         q[:, 7:] = self._rng.uniform(-c.reset_noise_q, c.reset_noise_q, (n, self.nj))
         qd = np.zeros((n, self.model.nv))

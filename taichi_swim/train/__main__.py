@@ -16,7 +16,7 @@ import torch
 from taichi_swim.evaluate import evaluate_policy, format_evaluation
 
 from .checkpoint import CheckpointError, CheckpointManager, load_checkpoint, set_rng_state
-from .config import ConfigError, Settings, evaluation_kwargs, make_env, parse_args
+from .config import ConfigError, Settings, make_env, parse_args
 from .hybrid import Hybrid
 from .logging_utils import RunLogger, record_video
 from .ppo import PPO
@@ -88,7 +88,7 @@ def train(settings: Settings) -> dict:
             if run.checkpoint_every and it % run.checkpoint_every == 0:
                 ckpts.save(trainer, settings.flat)
             if run.video_every and it % run.video_every == 0:
-                record_video(run.env_name, evaluation_kwargs(settings.env_kwargs),
+                record_video(run.env_name, settings.env_kwargs,
                              make_policy(trainer.actor, trainer.obs_normalizer, env.single_action_space),
                              Path(run.save_dir) / "videos" / f"iter_{it:06d}.mp4")
 
@@ -96,12 +96,8 @@ def train(settings: Settings) -> dict:
         logger.print(f"saved {ckpts.save_final(trainer, settings.flat)} at step {trainer.global_step}")
         result = {}
         if run.eval_episodes > 0:
-            eval_kwargs = evaluation_kwargs(settings.env_kwargs)
-            eval_env = env if eval_kwargs == settings.env_kwargs else make_env(run.env_name, env.num_envs, eval_kwargs)
-            result = evaluate_policy(eval_env, trainer.actor, trainer.obs_normalizer, run.eval_episodes,
+            result = evaluate_policy(env, trainer.actor, trainer.obs_normalizer, run.eval_episodes,
                                      deterministic=True, seed=settings.ppo.seed + 10_000)
-            if eval_env is not env:
-                eval_env.close()
             logger.print("deterministic evaluation: " + format_evaluation(result))
         logger.print(f"learning curve: {logger.plot()}")
     env.close()

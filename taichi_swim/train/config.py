@@ -303,15 +303,6 @@ def parse_args(argv=None) -> Settings:
     return resolve(values, resume)
 
 
-TRAINING_AIDS = {"start_height_spread": 0.0}
-"""env kwargs that only shape training, with the values evaluation uses (the task's own start)"""
-
-
-def evaluation_kwargs(kwargs: dict) -> dict:
-    """``kwargs`` with the training aids (``TRAINING_AIDS``) set to their evaluation values."""
-    return {**kwargs, **{k: v for k, v in TRAINING_AIDS.items() if k in kwargs}}
-
-
 def env_kwargs(using_torque_ctrl: int | None) -> dict:
     """Env constructor kwargs implied by the run settings."""
     if using_torque_ctrl is None:
