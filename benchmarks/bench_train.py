@@ -5,8 +5,9 @@ defaults (control mode, water, number of envs, PPO hyperparameters) unless flags
 them; runs go one after the other. The budget clock is the CLI's own ``wall_time`` (it starts when the run opens
 ``progress.csv``, after env construction and kernel compilation). When ``--minutes`` are up the run gets SIGINT,
 then SIGTERM, then SIGKILL. A run that is still going ``--minutes`` + 10 min after its launch is killed as a
-time-out. The step budget (``--num-env-steps``) is ``3 x minutes x --est-fps``, so the wall clock ends the run
-(the linear learning-rate decay therefore ends at 2/3 of its initial value). ``--checkpoint-every`` is sized from
+time-out. The step budget (``--num-env-steps``, which also sets the length of the linear learning-rate decay) is
+the CLI's default unless given; a run that gets through it before the wall clock ends by itself and writes
+``final.pt``. ``--checkpoint-every`` is sized from
 ``--est-fps`` to give about ``--evaluations`` periodic checkpoints. After each run every ``ckpt_*.pt`` (and
 ``final.pt`` if the run ended by itself) is evaluated deterministically in this process with ``evaluate_policy``
 on the env the run trained on (built from the checkpoint's settings). The table has the env steps and wall time of
@@ -60,7 +61,7 @@ def train(algo: str, seed: int, args, run_dir: Path) -> str:
     """Run one training subprocess to its budget; returns what ended it."""
     budget = args.minutes * 60
     iter_steps = args.num_processes * args.num_steps
-    steps = math.ceil(3 * budget * args.est_fps / iter_steps) * iter_steps
+    steps = math.ceil(args.num_env_steps / iter_steps) * iter_steps
     ckpt_every = max(1, round(budget * args.est_fps / iter_steps / args.evaluations))
     cmd = [sys.executable, "-m", "taichi_swim.train", "--algo", algo, "--env-name", ENV,
            "--num-processes", str(args.num_processes), "--num-steps", str(args.num_steps),
@@ -230,9 +231,11 @@ def main():
     ap.add_argument("--out-dir", default="/tmp/bench_train", help="runs go to <out-dir>/<algo>-seed<S>")
     ap.add_argument("--eval-trajs", type=int, default=10, help="episodes per checkpoint evaluation")
     ap.add_argument("--evaluations", type=int, default=12, help="about this many checkpoints are evaluated per run")
-    ap.add_argument("--est-fps", type=float, default=1000.0,
-                    help="expected training env steps/s, sizes --num-env-steps and --checkpoint-every (PPO with "
-                         "the CLI defaults on 2 shared cores: 600-1500 by load)")
+    ap.add_argument("--num-env-steps", type=int, default=PPOConfig.num_env_steps,
+                    help="step budget of each run, which the learning rate decays over (default: the CLI's)")
+    ap.add_argument("--est-fps", type=float, default=2800.0,
+                    help="expected training env steps/s, sizes --checkpoint-every (PPO with the CLI defaults on "
+                         "2 shared cores with 2 env workers: 2500-3000)")
     ap.add_argument("--pretrain-steps", type=int, default=None,
                     help=f"hybrid SHAC steps (default: {PRETRAIN_STEPS}, about 4 min of SHAC on the grid water; at "
                          "most a third of the step budget)")
@@ -248,7 +251,8 @@ def main():
         ap.error(f"--algos: unknown {unknown}; choose from ppo, grad, hybrid")
     seeds = [int(s) for s in args.seeds.split(",")]
     print(f"{ENV}, water {args.water or 'CLI default'}, {args.num_processes} envs x {args.num_steps} steps, "
-          f"train args '{args.train_args}', {args.minutes:g} min per run, algos {algos}, seeds {seeds}, "
+          f"train args '{args.train_args}', {args.minutes:g} min or {args.num_env_steps} env steps per run, "
+          f"algos {algos}, seeds {seeds}, "
           f"{args.eval_trajs} deterministic evaluation episodes per checkpoint; {os.cpu_count()} cores")
 
     from taichi_swim import runtime

@@ -78,6 +78,17 @@ def generation() -> int:
     return _generation
 
 
+def serial_loops() -> bool:
+    """True when kernels should run their env loops on the calling thread: the CPU backend with one thread.
+
+    Taichi hands every parallel loop to its thread pool, even with one worker: two context switches per launch
+    (~35 µs measured) and, with several taichi_swim processes on the same cores, waits on each other's threads.
+    Kernels on the stepping path pass this to ``ti.loop_config(serialize=...)``.
+    """
+    config = ensure_init()
+    return config.arch == "cpu" and config.num_threads == 1
+
+
 def real():
     """The Taichi float type of the active precision."""
     return PRECISIONS[ensure_init().precision]

@@ -59,6 +59,42 @@ def test_seeded_rollouts_are_bit_identical_and_reward_terms_sum_exactly():
         assert np.array_equal(a, b)
 
 
+def test_process_vector_env_equals_in_process_blocks_and_raises_worker_errors():
+    """Two worker processes (serial loops, one Taichi thread each) give exactly the observations of two in-process
+    envs with the workers' blocks and seeds, through a time-out (rewards to 1 ulp: torch's reductions differ
+    with its thread count); a NaN action raises here and the env goes on."""
+    kw = dict(water="flat", episode_length=3)
+    env = gym.make_vec("taichi_swim/HumanoidFloat-v0", num_envs=5, vectorization_mode="vector_entry_point",
+                       workers=2, **kw)
+    assert env.sizes == [3, 2]
+    blocks = [SwimVectorEnv(3, **kw), SwimVectorEnv(2, **kw)]
+    obs, _ = env.reset(seed=7)
+    ref = np.concatenate([b.reset(seed=7 + i)[0] for i, b in enumerate(blocks)])
+    np.testing.assert_array_equal(obs, ref)
+    rng = np.random.default_rng(0)
+    for step in range(4):
+        a = rng.uniform(-1, 1, (5, 23))
+        obs, reward, term, trunc, info = env.step(a)
+        outs = [b.step(a[lo:hi]) for b, (lo, hi) in zip(blocks, [(0, 3), (3, 5)])]
+        np.testing.assert_array_equal(obs, np.concatenate([o[0] for o in outs]))
+        np.testing.assert_allclose(reward, np.concatenate([o[1] for o in outs]), rtol=1e-13, atol=1e-15)
+        np.testing.assert_array_equal(trunc, np.concatenate([o[3] for o in outs]))
+        assert not term.any()
+        np.testing.assert_allclose(info["reward_upright"], np.concatenate([o[4]["reward_upright"] for o in outs]),
+                                   rtol=1e-13)
+        if step == 2:       # the time-out: final observations of every env
+            assert info["_final_obs"].all()
+            np.testing.assert_array_equal(info["final_obs"], np.concatenate([o[4]["final_obs"] for o in outs]))
+    bad = np.zeros((5, 23))
+    bad[4, 0] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        env.step(bad)
+    assert np.isfinite(env.step(np.zeros((5, 23)))[0]).all()
+    env.close()
+    for b in blocks:
+        b.close()
+
+
 def test_zero_noise_reset_is_exactly_the_start_state():
     env = SwimVectorEnv(N, water="flat", reset_noise_q=0.0, reset_noise_qd=0.0)
     env.reset(seed=5)

@@ -1,10 +1,12 @@
 """Gymnasium registration of the swimming tasks.
 
 ``gymnasium.make("taichi_swim/HumanoidFloat-v0")`` gives a single env;
-``gymnasium.make_vec(id, num_envs=N, vectorization_mode="vector_entry_point")`` the native batched one.
+``gymnasium.make_vec(id, num_envs=N, vectorization_mode="vector_entry_point")`` the native batched one
+(``workers=W`` splits it over W processes, one Taichi thread each: ``ProcessVectorEnv``).
 """
 from gymnasium.envs.registration import register, registry
 
+from .processes import ProcessVectorEnv, make_vector_env
 from .swim import REWARD_PRESETS, REWARD_TERMS, SwimConfig, SwimEnv, SwimVectorEnv
 
 TASKS = {
@@ -15,7 +17,8 @@ TASKS = {
 for _id, _kwargs in TASKS.items():
     if _id not in registry:
         register(id=_id, entry_point="taichi_swim.envs.swim:SwimEnv",
-                 vector_entry_point="taichi_swim.envs.swim:SwimVectorEnv", kwargs=_kwargs,
+                 vector_entry_point="taichi_swim.envs.processes:make_vector_env", kwargs=_kwargs,
                  max_episode_steps=None, disable_env_checker=False)
 
-__all__ = ["SwimConfig", "SwimEnv", "SwimVectorEnv", "REWARD_PRESETS", "REWARD_TERMS", "TASKS"]
+__all__ = ["SwimConfig", "SwimEnv", "SwimVectorEnv", "ProcessVectorEnv", "make_vector_env", "REWARD_PRESETS",
+           "REWARD_TERMS", "TASKS"]

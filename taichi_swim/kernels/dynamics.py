@@ -40,6 +40,7 @@ class Simulator:
         self.model, self.N, self.T = model, int(num_envs), int(time_len)
         self.fluid = fluid
         self.requires_grad = requires_grad
+        self.serial = runtime.serial_loops()    # fast-path loops on the calling thread (see runtime.serial_loops)
         real = runtime.real()
         N, nb, nj, T = self.N, model.nb, model.nj, self.T
         g = requires_grad
@@ -394,6 +395,7 @@ class Simulator:
     @ti.kernel
     def _fast_kinematics_forces(self, t: ti.i32):
         m = self.model
+        ti.loop_config(serialize=self.serial)
         for e in range(self.N):
             self._kin_root(t, e)
             for b in range(1, m.nb):
@@ -417,6 +419,7 @@ class Simulator:
     @ti.kernel
     def _fast_articulated_inertia(self, t: ti.i32):
         m = self.model
+        ti.loop_config(serialize=self.serial)
         for e in range(self.N):
             for b in range(m.nb):
                 self._fluid_commit(t, e, b)
@@ -427,6 +430,7 @@ class Simulator:
     @ti.kernel
     def _fast_accelerations_integrate(self, t: ti.i32):
         m = self.model
+        ti.loop_config(serialize=self.serial)
         for e in range(self.N):
             self._aba_root_acc(e)
             for b in range(1, m.nb):
@@ -439,6 +443,7 @@ class Simulator:
 
     @ti.kernel
     def _fast_kinematics(self, t: ti.i32):
+        ti.loop_config(serialize=self.serial)
         for e in range(self.N):
             self._kin_root(t, e)
             for b in range(1, self.model.nb):
@@ -684,22 +689,28 @@ class Simulator:
     @ti.kernel
     def copy_slot(self, src: ti.i32, dst: ti.i32):
         """Copy state (and held fluid wrench) from slot src to slot dst."""
+        ti.loop_config(serialize=self.serial)
         for e, k in ti.ndrange(self.N, self.model.nq):
             self.q[dst, e, k] = self.q[src, e, k]
+        ti.loop_config(serialize=self.serial)
         for e, k in ti.ndrange(self.N, self.model.nv):
             self.qd[dst, e, k] = self.qd[src, e, k]
+        ti.loop_config(serialize=self.serial)
         for e, b in ti.ndrange(self.N, self.model.nb):
             self.fluid_f[dst, e, b] = self.fluid_f[src, e, b]
             self.fluid_t[dst, e, b] = self.fluid_t[src, e, b]
 
     @ti.kernel
     def _check(self, t: ti.i32, qd_limit: ti.f64):
+        ti.loop_config(serialize=self.serial)
         for e in range(self.N):
             self.bad[e] = 0
+        ti.loop_config(serialize=self.serial)
         for e, k in ti.ndrange(self.N, self.model.nq):
             x = self.q[t, e, k]
             if not (ti.abs(x) < 1e3):      # false for NaN and inf
                 self.bad[e] = 1
+        ti.loop_config(serialize=self.serial)
         for e, k in ti.ndrange(self.N, self.model.nv):
             x = self.qd[t, e, k]
             if not (ti.abs(x) < qd_limit):

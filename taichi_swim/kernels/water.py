@@ -142,6 +142,7 @@ class WaterGrid:
         self.refresh_every = int(c.refresh_every)
         self.requires_grad = bool(requires_grad)
         self._generation = runtime.generation()
+        self.serial = runtime.serial_loops()    # fast-path loops on the calling thread (see runtime.serial_loops)
         # compile-time constants used by the funcs
         self.dx = c.dx
         self.inv_dx = 1.0 / c.dx
@@ -369,11 +370,14 @@ class WaterGrid:
     # ------------------------------------------------------------------ slots, reset, gradients
     @ti.kernel
     def _copy_last_to_first(self):
+        ti.loop_config(serialize=self.serial)
         for e, i, j in ti.ndrange(self.E, self.R, self.R):
             self.eta[0, e, i, j] = self.eta[self.K - 1, e, i, j]
             self.disp_in[0, e, i, j] = self.disp_in[self.K - 1, e, i, j]
+        ti.loop_config(serialize=self.serial)
         for e, i, j in ti.ndrange(self.E, self.R + 1, self.R):
             self.u[0, e, i, j] = self.u[self.K - 1, e, i, j]
+        ti.loop_config(serialize=self.serial)
         for e, i, j in ti.ndrange(self.E, self.R, self.R + 1):
             self.v[0, e, i, j] = self.v[self.K - 1, e, i, j]
 

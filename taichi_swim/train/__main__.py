@@ -66,7 +66,7 @@ def train(settings: Settings) -> dict:
     run = settings.run
     torch.set_num_threads(run.threads or 1)
     init_taichi(run.precision, run.threads)
-    env = make_env(run.env_name, settings.ppo.num_envs, settings.env_kwargs)
+    env = make_env(run.env_name, settings.ppo.num_envs, settings.env_kwargs, workers=run.env_workers)
     trainer = build_trainer(settings, env)
     ckpts = CheckpointManager(run.save_dir)
     resumed_from = None
@@ -77,7 +77,8 @@ def train(settings: Settings) -> dict:
         resumed_from = trainer.global_step
     with RunLogger(run.save_dir, settings.num_env_steps, start_step=resumed_from or 0, log_interval=run.log_interval,
                    progress=run.progress, tensorboard=run.tensorboard) as logger:
-        logger.print(f"algo {run.algo} | env {run.env_name} {settings.env_kwargs} | num_envs {env.num_envs} | "
+        logger.print(f"algo {run.algo} | env {run.env_name} {settings.env_kwargs} | num_envs {env.num_envs} "
+                     f"({run.env_workers} env worker{'s' if run.env_workers > 1 else ''}) | "
                      f"num_env_steps {settings.num_env_steps} | save_dir {run.save_dir}")
         if resumed_from is not None:
             logger.print(f"resumed from {ckpts.latest} at step {trainer.global_step}, iteration {trainer.iteration}")

@@ -14,6 +14,7 @@ import importlib
 import inspect
 import json
 import logging
+import os
 import textwrap
 import tomllib
 import typing
@@ -65,6 +66,10 @@ class RunConfig:
     """iterations between videos recorded with taichi_swim's video hook (0 = never)"""
     log_interval: int = 1
     """iterations between console lines (the CSV and TensorBoard get every iteration)"""
+    env_workers: int | None = None
+    """processes stepping the envs (taichi_swim envs), each with one Taichi thread and a block of the envs;
+    unset: one per CPU core for --algo ppo, 1 for grad and hybrid (their differentiable step runs in-process).
+    2 workers stepped 64 envs 2.4x faster than one process with 2 Taichi threads (README)"""
     threads: int | None = None
     """CPU threads for Taichi and torch (unset: Taichi keeps its set-up or uses all cores; torch uses 1 thread,
     the fastest for small MLPs)"""
@@ -94,6 +99,15 @@ class RunConfig:
             require(name, getattr(self, name), getattr(self, name) >= 0, "must be >= 0")
         require("log_interval", self.log_interval, self.log_interval >= 1, "must be >= 1")
         require("threads", self.threads, self.threads is None or self.threads >= 1, "must be >= 1")
+        taichi_env = self.env_name.startswith("taichi_swim/")
+        if self.env_workers is None:
+            self.env_workers = (os.cpu_count() or 1) if self.algo == "ppo" and taichi_env else 1
+        require("env_workers", self.env_workers, isinstance(self.env_workers, int) and self.env_workers >= 1,
+                "must be a positive integer")
+        if self.env_workers > 1:
+            require("env_workers", self.env_workers, self.algo == "ppo",
+                    f"must be 1 for --algo {self.algo} (the differentiable step runs in-process)")
+            require("env_workers", self.env_workers, taichi_env, f"must be 1 for {self.env_name} (not a taichi_swim env)")
 
 
 SECTIONS = {"run": RunConfig, "ppo": PPOConfig, "shac": SHACConfig, "hybrid": HybridConfig}
@@ -310,8 +324,10 @@ def env_kwargs(using_torque_ctrl: int | None) -> dict:
     return {"control_mode": "torque" if using_torque_ctrl else "position"}
 
 
-def make_env(env_id: str, num_envs: int, kwargs: dict | None = None):
+def make_env(env_id: str, num_envs: int, kwargs: dict | None = None, workers: int = 1):
     """``gymnasium.make_vec`` with the id's vector entry point when it has one, else a ``SyncVectorEnv``.
+
+    ``workers`` > 1 splits a taichi_swim env over that many processes (at most one per env).
 
     ``taichi_swim.envs`` is imported first (it registers the task ids); ``module:Id`` imports ``module`` too.
     """
@@ -329,4 +345,7 @@ def make_env(env_id: str, num_envs: int, kwargs: dict | None = None):
     except gym.error.Error as exc:
         raise ConfigError(f"env_name: unknown environment id {env_id!r} ({exc})") from exc
     mode = "vector_entry_point" if spec.vector_entry_point is not None else "sync"
-    return gym.make_vec(env_id, num_envs=num_envs, vectorization_mode=mode, **(kwargs or {}))
+    kwargs = dict(kwargs or {})
+    if workers > 1:
+        kwargs["workers"] = min(workers, num_envs)
+    return gym.make_vec(env_id, num_envs=num_envs, vectorization_mode=mode, **kwargs)

@@ -1,0 +1,205 @@
+"""The swimming vector env split over worker processes, one Taichi thread each.
+
+On the CPU, Taichi's thread pool costs two context switches per kernel launch and a second pool thread added
+at most 1.22x (README); one process per core with its loops on the calling thread (``runtime.serial_loops``)
+scales with the cores instead. ``ProcessVectorEnv(num_envs, workers=2, **kwargs)`` gives worker ``i`` a
+contiguous block of the envs, a ``SwimVectorEnv`` of its own and the seed ``seed + i``; a step sends every
+worker its actions before waiting for any of them. Observations, rewards and ``info`` entries are concatenated
+in env order, so the batch behaves like one ``SwimVectorEnv`` (same autoreset, ``final_obs``, reward terms).
+The differentiable step stays with the in-process ``SwimVectorEnv`` (``workers=1``).
+"""
+from __future__ import annotations
+
+import multiprocessing as mp
+import signal
+import traceback
+
+import numpy as np
+from gymnasium.vector import VectorEnv
+
+from .. import runtime
+
+
+def split(num_envs: int, workers: int) -> list[int]:
+    """Env counts of the workers: as even as possible, larger blocks first."""
+    base, extra = divmod(num_envs, workers)
+    return [base + (i < extra) for i in range(workers)]
+
+
+def _worker(conn, num_envs: int, kwargs: dict, arch: str, precision: str) -> None:
+    """Worker loop: build the env, then answer (command, payload) messages until 'close'."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)        # Ctrl-C is the parent's to handle; it closes us
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+        runtime.init(arch, precision, num_threads=1)
+        from .swim import SwimVectorEnv
+
+        env = SwimVectorEnv(num_envs, **kwargs)
+        conn.send(("ok", (env.single_observation_space, env.single_action_space, env.metadata)))
+    except Exception as exc:  # reported to the parent, which raises it
+        conn.send(("error", (exc, traceback.format_exc())))
+        conn.close()
+        return
+    while True:
+        command, payload = conn.recv()
+        try:
+            if command == "step":
+                result = env.step(payload)
+            elif command == "reset":
+                result = env.reset(**payload)
+            elif command == "render":
+                result = env.render()
+            elif command == "close":
+                env.close()
+                conn.send(("ok", None))
+                break
+            else:
+                raise ValueError(f"unknown worker command {command!r}")
+            conn.send(("ok", result))
+        except Exception as exc:
+            conn.send(("error", (exc, traceback.format_exc())))
+    conn.close()
+
+
+def merge_infos(infos: list[dict], sizes: list[int]) -> dict:
+    """One vector ``info`` from the workers' ones: per-env arrays concatenated in env order.
+
+    A key that only some workers returned (``final_obs`` when only their envs finished) is filled with zeros
+    elsewhere, and its ``_key`` mask with False; nested dicts (``episode``) are merged the same way.
+    """
+    keys = [k for k in dict.fromkeys(k for info in infos for k in info)]
+    out = {}
+    for key in keys:
+        present = [info[key] for info in infos if key in info]
+        if all(isinstance(v, dict) for v in present):
+            out[key] = merge_infos([info.get(key, {}) for info in infos], sizes)
+            continue
+        ref = np.asarray(present[0])
+        parts = []
+        for info, n in zip(infos, sizes):
+            if key in info:
+                parts.append(np.asarray(info[key]))
+            else:
+                parts.append(np.zeros((n, *ref.shape[1:]), dtype=ref.dtype))
+        out[key] = np.concatenate(parts)
+    return out
+
+
+class ProcessVectorEnv(VectorEnv):
+    """``num_envs`` swimming humanoids stepped by ``workers`` processes (see the module docstring).
+
+    ``kwargs`` are ``SwimVectorEnv``'s (task, control mode, water ...). The workers use the arch and precision
+    of ``taichi_swim.runtime`` (initialised here with defaults if needed). Errors inside a worker (an invalid
+    action, a bad config value) are raised here as the same exception, with the worker's traceback attached.
+    """
+
+    def __init__(self, num_envs: int = 2, workers: int = 2, render_mode: str | None = None, **kwargs):
+        if not (isinstance(workers, (int, np.integer)) and workers >= 1):
+            raise ValueError(f"workers must be a positive integer, got {workers!r}")
+        if not (isinstance(num_envs, (int, np.integer)) and num_envs >= workers):
+            raise ValueError(f"num_envs must be an integer >= workers ({workers}), got {num_envs!r}")
+        config = runtime.ensure_init()
+        self.num_envs, self.render_mode = int(num_envs), render_mode
+        self.sizes = split(self.num_envs, int(workers))
+        self._offsets = np.cumsum([0] + self.sizes)
+        ctx = mp.get_context("spawn")          # Taichi's runtime must not be forked
+        self._conns, self._procs = [], []
+        for n in self.sizes:
+            parent, child = ctx.Pipe()
+            proc = ctx.Process(target=_worker, args=(child, n, dict(kwargs, render_mode=render_mode),
+                                                     config.arch, config.precision), daemon=True)
+            proc.start()
+            child.close()
+            self._conns.append(parent)
+            self._procs.append(proc)
+        try:
+            replies = self._gather()
+        except BaseException:
+            self.close()
+            raise
+        self.single_observation_space, self.single_action_space, metadata = replies[0]
+        self.metadata = dict(metadata)
+        import gymnasium as gym
+
+        self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = gym.vector.utils.batch_space(self.single_action_space, self.num_envs)
+
+    @property
+    def workers(self) -> int:
+        return len(self._conns)
+
+    def _gather(self) -> list:
+        """Replies of every worker, in order; a worker's error is raised after all replies are in."""
+        replies, error = [], None
+        for i, conn in enumerate(self._conns):
+            try:
+                status, payload = conn.recv()
+            except EOFError:
+                status, payload = "error", (RuntimeError(f"env worker {i} died"), "")
+            if status == "error" and error is None:
+                error = (i, *payload)
+            replies.append(payload)
+        if error is not None:
+            i, exc, trace = error
+            if hasattr(exc, "add_note"):
+                exc.add_note(f"(raised in env worker {i} of {self.workers}:\n{trace})")
+            raise exc
+        return replies
+
+    def _broadcast(self, command: str, payloads) -> list:
+        for conn, payload in zip(self._conns, payloads):
+            conn.send((command, payload))
+        return self._gather()
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        seeds = [None if seed is None else seed + i for i in range(self.workers)]
+        replies = self._broadcast("reset", [dict(seed=s, options=options) for s in seeds])
+        obs = np.concatenate([r[0] for r in replies])
+        return obs, merge_infos([r[1] for r in replies], self.sizes)
+
+    def step(self, actions):
+        a = np.asarray(actions).reshape(self.num_envs, -1)
+        blocks = [a[lo:hi] for lo, hi in zip(self._offsets[:-1], self._offsets[1:])]
+        replies = self._broadcast("step", blocks)
+        obs, reward, terminated, truncated = (np.concatenate([r[k] for r in replies]) for k in range(4))
+        return obs, reward, terminated, truncated, merge_infos([r[4] for r in replies], self.sizes)
+
+    def render(self):
+        """Worker 0's ``render()`` (its first env)."""
+        self._conns[0].send(("render", None))
+        status, payload = self._conns[0].recv()
+        if status == "error":
+            raise payload[0]
+        return payload
+
+    def close(self, **kwargs):
+        if not getattr(self, "_procs", None):
+            return
+        for conn in self._conns:
+            try:
+                conn.send(("close", None))
+                conn.recv()
+            except (BrokenPipeError, EOFError, OSError):
+                pass
+        for proc in self._procs:
+            proc.join(timeout=10)
+            if proc.is_alive():
+                proc.kill()
+        self._conns, self._procs = [], []
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:
+            pass
+
+
+def make_vector_env(num_envs: int = 1, workers: int = 1, **kwargs):
+    """``gymnasium.make_vec``'s vector entry point: ``SwimVectorEnv`` for ``workers=1``, else ``ProcessVectorEnv``."""
+    from .swim import SwimVectorEnv
+
+    if workers == 1:
+        return SwimVectorEnv(num_envs, **kwargs)
+    return ProcessVectorEnv(num_envs, workers, **kwargs)
