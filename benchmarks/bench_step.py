@@ -21,8 +21,11 @@ Integrator: the exporter's Euler with eulerdamp disabled, at the same dt. Joint 
 compares neighbouring measurements): for the batch one ``mujoco.rollout.Rollout(nthread=k).rollout(...,
 nstep=10)`` call per control step (k = 1: nthread=0, the calling thread), and a single-env ``mj_step`` loop.
 
-    python benchmarks/bench_step.py [--quick] [--envs 1 64 256 1024] [--threads 1 2] [--seconds S]
-                                    [--control-steps C] [--cold-cache]
+    python benchmarks/bench_step.py [--quick] [--envs 1 64 256 1024] [--threads 1 2] [--processes 2]
+                                    [--seconds S] [--control-steps C] [--cold-cache]
+
+``--processes P`` (default 2) also runs P concurrent one-thread workers that share each N (N / P envs each, the
+way ``ProcessVectorEnv`` splits a batch), their timing windows started together, and sums their steps/s.
 """
 import argparse
 import json
@@ -70,9 +73,12 @@ def per_call_us(fn, calls: int) -> float:
 
 
 # ---------------------------------------------------------------------------------------------- taichi_swim worker
-def worker(envs, threads: int, control_steps: int, seconds: float) -> dict:
+def worker(envs, threads: int, control_steps: int, seconds: float, barrier: bool = False) -> dict:
     """Figures at one thread count (run in a subprocess): for each N our throughput and launch costs, then
-    MuJoCo's rollout right after it (paired in time); plus MuJoCo's single-env loop."""
+    MuJoCo's rollout right after it (paired in time); plus MuJoCo's single-env loop.
+
+    ``barrier``: one of several concurrent processes (``run_processes``): only our throughput, each timing
+    window started by the parent's "go" line on stdin after every process has said it is ready."""
     import taichi as ti
 
     import taichi_swim
@@ -115,10 +121,17 @@ def worker(envs, threads: int, control_steps: int, seconds: float) -> dict:
         control_step(bank[0])
         ti.sync()
         compile_s = time.perf_counter() - start
+        if barrier:
+            print("ready", flush=True)
+            sys.stdin.readline()
         episodes, elapsed, cpu = timed_episodes(episode, seconds)
         env_steps = n * SKIP * control_steps * episodes
         z = sim.get_q(0)[:, 2]
         blown = int(sim.blown_up(0).sum())
+        if barrier:
+            out[n] = {"steps_per_s": env_steps / elapsed, "cpu_us": 1e6 * cpu / env_steps, "compile_s": compile_s,
+                      "final_z": float(np.mean(z)), "blown_up": blown}
+            continue
         calls = max(20, min(2000, 200000 // n))
         field = ti.field(ti.f32, n)
         out[n] = {
@@ -133,7 +146,28 @@ def worker(envs, threads: int, control_steps: int, seconds: float) -> dict:
             "final_z": float(np.mean(z)), "blown_up": blown,
             "mujoco": mujoco_batch(mj_model, bank, threads, seconds),
         }
+    if barrier:
+        return {"envs": out}
     return {"envs": out, "mj_single": mujoco_single(mj_model, target_bank(spec, 1, control_steps), seconds)}
+
+
+def run_processes(envs, processes: int, control_steps: int, seconds: float) -> dict:
+    """{N: summed steps/s} of ``processes`` concurrent 1-thread workers with N / processes envs each, every
+    timing window started together (a ready/go barrier over the workers' stdin and stdout)."""
+    sizes = [n // processes for n in envs]
+    cmd = [sys.executable, os.path.abspath(__file__), "--worker", "--barrier", "--threads", "1",
+           "--control-steps", str(control_steps), "--seconds", str(seconds), "--envs", *map(str, sizes)]
+    procs = [subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True) for _ in range(processes)]
+    for _ in sizes:
+        for p in procs:
+            line = p.stdout.readline()
+            if line.strip() != "ready":
+                sys.exit(f"concurrent worker failed (said {line!r}); exit code {p.wait()}")
+        for p in procs:
+            p.stdin.write("go\n")
+            p.stdin.flush()
+    results = [json.loads(p.communicate()[0].strip().splitlines()[-1]) for p in procs]
+    return {n: sum(r["envs"][str(size)]["steps_per_s"] for r in results) for n, size in zip(envs, sizes)}
 
 
 def run_workers(envs, threads, control_steps, seconds, cold_cache: bool) -> dict:
@@ -240,7 +274,7 @@ def mujoco_batch(model, bank, threads: int, seconds: float) -> tuple[float, floa
 
 
 # ---------------------------------------------------------------------------------------------- report
-def report(ours: dict, mj_single, mj_batch: dict, envs, threads, args, load) -> None:
+def report(ours: dict, mj_single, mj_batch: dict, envs, threads, args, load, procs: dict) -> None:
     """Print the tables, the analysis of where the time goes and the goal check."""
     print(f"humanoid (23 DoF, 16 boxes), no water, floor on, position control, dt = 1/480 s, float32 kernels; "
           f"episodes of {args.control_steps} control steps x {SKIP} steps from torso z = {START_Z} m")
@@ -308,9 +342,19 @@ def report(ours: dict, mj_single, mj_batch: dict, envs, threads, args, load) -> 
               f"{mj_batch[top][hi][0] / mj_batch[a][hi][0]:.2f}x; cores busy (process CPU / wall time): ours "
               f"{large['cpu_us'] * large['steps_per_s'] / 1e6:.2f}, MuJoCo "
               f"{mj_batch[top][hi][1] * mj_batch[top][hi][0] / 1e6:.2f} of {top}.")
-    ratio = large["steps_per_s"] / mj_batch[top][hi][0]
-    print(f"\ngoal: >= 2x MuJoCo's batched throughput on 2 cores. At N={hi}, {top}T: ours/MuJoCo = {ratio:.2f}x -> "
-          + ("met." if ratio >= 2 else f"NOT met (needs {2 / ratio:.1f}x more throughput)."))
+    best_label, best = f"{top}T", large["steps_per_s"]
+    if procs:
+        print(f"\n{args.processes} concurrent processes, 1 thread and N/{args.processes} envs each (serial env loops, "
+              f"no thread pool), env-steps/s summed, against MuJoCo's {top}-thread rollout measured above:")
+        for n in procs:
+            print(f"  N={n}: {procs[n]:.0f} ({procs[n] / mj_batch[top][n][0]:.2f}x MuJoCo {top}T, "
+                  f"{procs[n] / ours[top][n]['steps_per_s']:.2f}x ours {top}T in one process)")
+        if hi in procs and procs[hi] > best:
+            best_label, best = f"{args.processes} processes", procs[hi]
+    ratio = best / mj_batch[top][hi][0]
+    print(f"\ngoal: >= 2x MuJoCo's batched throughput on 2 cores. At N={hi}, best of ours ({best_label}) / MuJoCo "
+          f"{top}T rollout = {ratio:.2f}x -> " + ("met." if ratio >= 2 else f"NOT met (needs {2 / ratio:.1f}x more "
+                                                                          "throughput)."))
 
 
 def main():
@@ -321,20 +365,25 @@ def main():
     ap.add_argument("--control-steps", type=int, default=48, help="control steps per episode")
     ap.add_argument("--cold-cache", action="store_true", help="workers compile into an empty offline cache")
     ap.add_argument("--quick", action="store_true", help="N = 1, 64; 0.5 s windows; 24 control steps")
+    ap.add_argument("--processes", type=int, default=2,
+                    help="also time this many concurrent 1-thread processes sharing each N (0 = skip)")
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--barrier", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.quick:
         args.envs, args.seconds, args.control_steps = [1, 64], 0.5, 24
     if args.worker:
-        print(json.dumps(worker(args.envs, args.threads[0], args.control_steps, args.seconds)))
+        print(json.dumps(worker(args.envs, args.threads[0], args.control_steps, args.seconds, args.barrier)))
         return
     load = [os.getloadavg()[0]]
     results = run_workers(args.envs, args.threads, args.control_steps, args.seconds, args.cold_cache)
+    big = [n for n in args.envs if args.processes > 1 and n >= args.processes]
+    procs = run_processes(big, args.processes, args.control_steps, args.seconds) if big else {}
     load.append(os.getloadavg()[0])
     ours = {k: {int(n): r for n, r in res["envs"].items()} for k, res in results.items()}
     mj_batch = {k: {n: r["mujoco"] for n, r in ours[k].items()} for k in ours}
     mj_single = results[args.threads[0]]["mj_single"]
-    report(ours, mj_single, mj_batch, args.envs, args.threads, args, load)
+    report(ours, mj_single, mj_batch, args.envs, args.threads, args, load, procs)
 
 
 if __name__ == "__main__":

@@ -43,7 +43,10 @@ def _worker(conn, num_envs: int, kwargs: dict, arch: str, precision: str) -> Non
         conn.close()
         return
     while True:
-        command, payload = conn.recv()
+        try:
+            command, payload = conn.recv()
+        except EOFError:            # the parent is gone
+            break
         try:
             if command == "step":
                 result = env.step(payload)
@@ -93,6 +96,7 @@ class ProcessVectorEnv(VectorEnv):
     ``kwargs`` are ``SwimVectorEnv``'s (task, control mode, water ...). The workers use the arch and precision
     of ``taichi_swim.runtime`` (initialised here with defaults if needed). Errors inside a worker (an invalid
     action, a bad config value) are raised here as the same exception, with the worker's traceback attached.
+    Workers are spawned (Taichi's runtime must not be forked): build this env under ``if __name__ == "__main__":``.
     """
 
     def __init__(self, num_envs: int = 2, workers: int = 2, render_mode: str | None = None, **kwargs):
@@ -137,7 +141,9 @@ class ProcessVectorEnv(VectorEnv):
             try:
                 status, payload = conn.recv()
             except EOFError:
-                status, payload = "error", (RuntimeError(f"env worker {i} died"), "")
+                status, payload = "error", (RuntimeError(
+                    f"env worker {i} died (its output is above; workers are spawned, so a script that builds a "
+                    "ProcessVectorEnv must do so under `if __name__ == \"__main__\":`)"), "")
             if status == "error" and error is None:
                 error = (i, *payload)
             replies.append(payload)

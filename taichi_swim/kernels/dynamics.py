@@ -667,13 +667,26 @@ class Simulator:
         self.q.from_numpy(allq)
         self.qd.from_numpy(allqd)
 
+    @ti.kernel
+    def _read_slot(self, src: ti.template(), t: ti.i32, out: ti.types.ndarray()):
+        ti.loop_config(serialize=self.serial)
+        for e, k in ti.ndrange(out.shape[0], out.shape[1]):
+            out[e, k] = src[t, e, k]
+
+    def _slot(self, src, t: int, width: int) -> np.ndarray:
+        if not 0 <= t < self.T:
+            raise ValueError(f"time slot {t} outside 0..{self.T - 1}")
+        out = np.empty((self.N, width), dtype=runtime.numpy_real())
+        self._read_slot(src, t, out)
+        return out
+
     def get_q(self, t: int) -> np.ndarray:
-        """(N, nq) copy of slot t."""
-        return self.q.to_numpy()[t]
+        """(N, nq) copy of slot t (one launch, that slot only)."""
+        return self._slot(self.q, t, self.model.nq)
 
     def get_qd(self, t: int) -> np.ndarray:
-        """(N, nv) copy of slot t."""
-        return self.qd.to_numpy()[t]
+        """(N, nv) copy of slot t (one launch, that slot only)."""
+        return self._slot(self.qd, t, self.model.nv)
 
     def set_control(self, tau=None, target=None) -> None:
         """Feed-forward torques and/or PD targets, each (N, nj)."""

@@ -33,8 +33,9 @@ class PPOConfig:
     num_envs: int = 64
     """number of parallel environments (CLI: --num-processes)"""
     num_env_steps: int = 2_500_000
-    """total environment steps (all envs together) to train for, rounded up to whole rollouts (HumanoidFloat: about
-    30-40 min on 2 shared cores, where the head gets above water in a quarter of the steps; README)"""
+    """total environment steps (all envs together) to train for, rounded up to whole rollouts (HumanoidFloat with
+    2 env workers: about 18-20 min on 2 shared cores; 15 min reached 1.9M steps and the head above water 75 % of
+    the episode; README)"""
     lr: float = 3e-4
     """Adam learning rate of actor and critic"""
     use_linear_lr_decay: bool = True
