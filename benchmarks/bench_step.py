@@ -161,8 +161,12 @@ def run_processes(envs, processes: int, control_steps: int, seconds: float) -> d
     for _ in sizes:
         for p in procs:
             line = p.stdout.readline()
-            if line.strip() != "ready":
-                sys.exit(f"concurrent worker failed (said {line!r}); exit code {p.wait()}")
+            while line and line.strip() != "ready":      # Taichi's banner and other chatter
+                line = p.stdout.readline()
+            if not line:
+                for q in procs:
+                    q.kill()
+                sys.exit(f"a concurrent worker ended before its timing window (exit code {p.wait()})")
         for p in procs:
             p.stdin.write("go\n")
             p.stdin.flush()
@@ -353,7 +357,7 @@ def report(ours: dict, mj_single, mj_batch: dict, envs, threads, args, load, pro
             best_label, best = f"{args.processes} processes", procs[hi]
     ratio = best / mj_batch[top][hi][0]
     print(f"\ngoal: >= 2x MuJoCo's batched throughput on 2 cores. At N={hi}, best of ours ({best_label}) / MuJoCo "
-          f"{top}T rollout = {ratio:.2f}x -> " + ("met." if ratio >= 2 else f"NOT met (needs {2 / ratio:.1f}x more "
+          f"{top}T rollout = {ratio:.2f}x -> " + ("met." if ratio >= 2 else f"NOT met (needs {2 / ratio:.2f}x more "
                                                                           "throughput)."))
 
 
