@@ -95,6 +95,20 @@ def test_process_vector_env_equals_in_process_blocks_and_raises_worker_errors():
         b.close()
 
 
+def test_merged_worker_infos_fill_keys_only_some_workers_returned():
+    from taichi_swim.envs.processes import merge_infos, split
+
+    assert split(5, 2) == [3, 2] and split(4, 4) == [1, 1, 1, 1]
+    done_in_second = {"head_height": np.array([0.1, 0.2]), "final_obs": np.ones((2, 3), np.float32),
+                      "_final_obs": np.array([False, True]), "episode": {"r": np.array([0.0, 5.0])}}
+    merged = merge_infos([{"head_height": np.array([0.3, 0.4, 0.5])}, done_in_second], [3, 2])
+    np.testing.assert_array_equal(merged["head_height"], [0.3, 0.4, 0.5, 0.1, 0.2])
+    np.testing.assert_array_equal(merged["_final_obs"], [False, False, False, False, True])
+    assert merged["final_obs"].shape == (5, 3) and merged["final_obs"].dtype == np.float32
+    np.testing.assert_array_equal(merged["final_obs"][:3], 0.0)
+    np.testing.assert_array_equal(merged["episode"]["r"], [0.0, 0.0, 0.0, 0.0, 5.0])
+
+
 def test_zero_noise_reset_is_exactly_the_start_state():
     env = SwimVectorEnv(N, water="flat", reset_noise_q=0.0, reset_noise_qd=0.0)
     env.reset(seed=5)

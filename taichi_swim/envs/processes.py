@@ -72,9 +72,8 @@ def merge_infos(infos: list[dict], sizes: list[int]) -> dict:
     A key that only some workers returned (``final_obs`` when only their envs finished) is filled with zeros
     elsewhere, and its ``_key`` mask with False; nested dicts (``episode``) are merged the same way.
     """
-    keys = [k for k in dict.fromkeys(k for info in infos for k in info)]
     out = {}
-    for key in keys:
+    for key in dict.fromkeys(k for info in infos for k in info):
         present = [info[key] for info in infos if key in info]
         if all(isinstance(v, dict) for v in present):
             out[key] = merge_infos([info.get(key, {}) for info in infos], sizes)
