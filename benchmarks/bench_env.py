@@ -87,7 +87,7 @@ class SwimCase:
 
     @property
     def physics_share(self) -> float:
-        return self.ctrl_per_s / self.physics_per_s if self.physics_rates else float("nan")
+        return self.ctrl_per_s / self.physics_per_s
 
 
 class GymCase:

@@ -14,10 +14,12 @@ import multiprocessing as mp
 import signal
 import traceback
 
+import gymnasium as gym
 import numpy as np
 from gymnasium.vector import VectorEnv
 
 from .. import runtime
+from .swim import SwimVectorEnv
 
 
 def split(num_envs: int, workers: int) -> list[int]:
@@ -34,8 +36,6 @@ def _worker(conn, num_envs: int, kwargs: dict, arch: str, precision: str) -> Non
 
         torch.set_num_threads(1)
         runtime.init(arch, precision, num_threads=1)
-        from .swim import SwimVectorEnv
-
         env = SwimVectorEnv(num_envs, **kwargs)
         conn.send(("ok", (env.single_observation_space, env.single_action_space, env.metadata)))
     except Exception as exc:  # reported to the parent, which raises it
@@ -124,8 +124,6 @@ class ProcessVectorEnv(VectorEnv):
             raise
         self.single_observation_space, self.single_action_space, metadata = replies[0]
         self.metadata = dict(metadata)
-        import gymnasium as gym
-
         self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, self.num_envs)
         self.action_space = gym.vector.utils.batch_space(self.single_action_space, self.num_envs)
 
@@ -203,8 +201,6 @@ class ProcessVectorEnv(VectorEnv):
 
 def make_vector_env(num_envs: int = 1, workers: int = 1, **kwargs):
     """``gymnasium.make_vec``'s vector entry point: ``SwimVectorEnv`` for ``workers=1``, else ``ProcessVectorEnv``."""
-    from .swim import SwimVectorEnv
-
     if workers == 1:
         return SwimVectorEnv(num_envs, **kwargs)
     return ProcessVectorEnv(num_envs, workers, **kwargs)
