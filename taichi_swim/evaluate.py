@@ -18,7 +18,7 @@ from taichi_swim.train.checkpoint import CheckpointError, CheckpointManager, loa
 from taichi_swim.train.config import ConfigError, env_kwargs, make_env, settings_from_saved
 from taichi_swim.train.networks import GaussianActor
 from taichi_swim.train.normalization import ObsNormalizer
-from taichi_swim.train.ppo import add_sums, get_autoreset_mode, info_sums, to_numpy
+from taichi_swim.train.rollout import add_sums, get_autoreset_mode, info_sums, to_numpy
 
 METRICS = ("head_above_water", "head_height", "forward_velocity")
 

@@ -7,7 +7,8 @@ from gymnasium.vector import AutoresetMode
 
 import toy_envs
 from taichi_swim.evaluate import evaluate_policy
-from taichi_swim.train.ppo import PPO, PPOConfig, compute_gae, ppo_policy_loss, ppo_value_loss, successor_obs
+from taichi_swim.train.ppo import PPO, PPOConfig, compute_gae, ppo_policy_loss, ppo_value_loss
+from taichi_swim.train.rollout import successor_obs
 
 torch.set_num_threads(1)
 

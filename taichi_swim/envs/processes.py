@@ -7,6 +7,9 @@ contiguous block of the envs, a ``SwimVectorEnv`` of its own and the seed ``seed
 worker its actions before waiting for any of them. Observations, rewards and ``info`` entries are concatenated
 in env order, so the batch behaves like one ``SwimVectorEnv`` (same autoreset, ``final_obs``, reward terms).
 The differentiable step stays with the in-process ``SwimVectorEnv`` (``workers=1``).
+
+``run_async(fn, args)`` / ``run_wait()`` run a function on each worker's own envs without a round trip per step
+(PPO collects whole rollouts this way, ``taichi_swim.train.rollout``); the parent is free meanwhile.
 """
 from __future__ import annotations
 
@@ -29,7 +32,10 @@ def split(num_envs: int, workers: int) -> list[int]:
 
 
 def _worker(conn, num_envs: int, kwargs: dict, arch: str, precision: str) -> None:
-    """Worker loop: build the env, then answer (command, payload) messages until 'close'."""
+    """Worker loop: build the env, then answer (command, payload) messages until 'close'.
+
+    'run' calls ``fn(env, store, arg)`` for a payload ``(fn, arg)``; ``store`` is a dict that persists between
+    runs (a policy copy, the current observation ...)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)        # Ctrl-C is the parent's to handle; it closes us
     try:
         import torch
@@ -42,6 +48,7 @@ def _worker(conn, num_envs: int, kwargs: dict, arch: str, precision: str) -> Non
         conn.send(("error", (exc, traceback.format_exc())))
         conn.close()
         return
+    store: dict = {}
     while True:
         try:
             command, payload = conn.recv()
@@ -54,6 +61,9 @@ def _worker(conn, num_envs: int, kwargs: dict, arch: str, precision: str) -> Non
                 result = env.reset(**payload)
             elif command == "render":
                 result = env.render()
+            elif command == "run":
+                fn, arg = payload
+                result = fn(env, store, arg)
             elif command == "close":
                 env.close()
                 conn.send(("ok", None))
@@ -108,7 +118,7 @@ class ProcessVectorEnv(VectorEnv):
         self.sizes = split(self.num_envs, int(workers))
         self._offsets = np.cumsum([0] + self.sizes)
         ctx = mp.get_context("spawn")          # Taichi's runtime must not be forked
-        self._conns, self._procs = [], []
+        self._conns, self._procs, self._running = [], [], False
         for n in self.sizes:
             parent, child = ctx.Pipe()
             proc = ctx.Process(target=_worker, args=(child, n, dict(kwargs, render_mode=render_mode),
@@ -152,9 +162,36 @@ class ProcessVectorEnv(VectorEnv):
         return replies
 
     def _broadcast(self, command: str, payloads) -> list:
+        self._send(command, payloads)
+        return self._gather()
+
+    def _send(self, command: str, payloads) -> None:
+        if self._running:
+            raise RuntimeError(f"ProcessVectorEnv: cannot {command} while a run_async is in flight; call run_wait() first")
         for conn, payload in zip(self._conns, payloads):
             conn.send((command, payload))
+
+    def run_async(self, fn, args: list) -> None:
+        """Start ``fn(env, store, args[i])`` in worker ``i`` on its ``SwimVectorEnv`` and return at once.
+
+        ``fn`` must be a module-level function (it is pickled by name); ``store`` is the worker's dict that
+        persists between runs. Until ``run_wait`` no other command may be sent."""
+        if len(args) != self.workers:
+            raise ValueError(f"run_async needs one argument per worker ({self.workers}), got {len(args)}")
+        self._send("run", [(fn, arg) for arg in args])
+        self._running = True
+
+    def run_wait(self) -> list:
+        """Results of the ``run_async`` in flight, in worker order (a worker's exception is raised here)."""
+        if not self._running:
+            raise RuntimeError("ProcessVectorEnv.run_wait: no run_async in flight")
+        self._running = False
         return self._gather()
+
+    @property
+    def running(self) -> bool:
+        """Whether a ``run_async`` awaits its ``run_wait``."""
+        return self._running
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         seeds = [None if seed is None else seed + i for i in range(self.workers)]
@@ -171,6 +208,8 @@ class ProcessVectorEnv(VectorEnv):
 
     def render(self):
         """Worker 0's ``render()`` (its first env)."""
+        if self._running:
+            raise RuntimeError("ProcessVectorEnv: cannot render while a run_async is in flight; call run_wait() first")
         self._conns[0].send(("render", None))
         status, payload = self._conns[0].recv()
         if status == "error":
@@ -180,6 +219,11 @@ class ProcessVectorEnv(VectorEnv):
     def close(self, **kwargs):
         if not getattr(self, "_procs", None):
             return
+        if self._running:
+            try:
+                self.run_wait()
+            except Exception:      # closing anyway: a failed run's result is of no use now
+                pass
         for conn in self._conns:
             try:
                 conn.send(("close", None))

@@ -52,6 +52,14 @@ class GaussianActor(nn.Module):
         mean = self.mean_net(obs)
         return Normal(mean, self.log_std.exp().expand_as(mean))
 
+    def log_prob(self, obs: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Joint log-density (B,) of ``actions`` (B, act_dim) at ``obs`` and the entropy () of the policy: the
+        values of ``distribution(obs).log_prob(actions).sum(-1)`` and ``.entropy().sum(-1)``, with fewer ops."""
+        mean = self.mean_net(obs)
+        z = (actions - mean) * torch.exp(-self.log_std)
+        log_norm = self.log_std.sum() + 0.5 * math.log(2 * math.pi) * mean.shape[-1]
+        return -0.5 * z.square().sum(-1) - log_norm, log_norm + 0.5 * mean.shape[-1]
+
     def act(self, obs: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
         """Mean action if ``deterministic`` else a sample (no gradient), (B, act_dim)."""
         with torch.no_grad():

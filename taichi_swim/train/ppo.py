@@ -10,6 +10,9 @@ SAME_STEP: the observation returned with ``terminated | truncated`` is already t
 observation is in ``info["final_obs"]``. NEXT_STEP: the returned observation is the last one and the following
 ``step`` only resets that env (its action is ignored, reward 0); those dummy transitions are masked out.
 Time-outs (truncated and not terminated) are bootstrapped with gamma * V(final_obs); terminations are not.
+
+On an env split over worker processes (``ProcessVectorEnv``) the workers collect whole rollouts with a copy of
+the policy (``rollout.WorkerRollouts``), by default while the parent updates on the previous rollout.
 """
 from __future__ import annotations
 
@@ -22,6 +25,7 @@ from gymnasium.vector import AutoresetMode
 
 from .networks import Critic, GaussianActor
 from .normalization import ObsNormalizer, RewardNormalizer
+from .rollout import WorkerRollouts, add_sums, get_autoreset_mode, info_sums, successor_obs, to_numpy
 
 
 @dataclass
@@ -79,6 +83,14 @@ class PPOConfig:
     """start the envs' first episodes at random elapsed steps (the env's reset option 'stagger', ignored by envs
     without it), so that time-outs and episode phases are spread over the batch instead of all envs being at the
     same step of their episodes in every rollout"""
+    rollout_in_workers: bool = True
+    """with an env split over worker processes (taichi_swim envs with --env-workers > 1), each worker samples the
+    actions of its own envs for the whole rollout, so the parent exchanges one message per rollout instead of one
+    per step; observation statistics are then frozen during a rollout and folded in after it"""
+    overlap_rollout: bool = True
+    """with rollout_in_workers: the workers collect the next rollout, with the policy before this update, while
+    the parent updates on the last one; every update then learns from data one update old (PPO's ratio and
+    clipping are taken against the policy that collected it)"""
     seed: int = 1
     """seed of torch and of the env resets"""
 
@@ -143,68 +155,11 @@ def ppo_value_loss(new_v: torch.Tensor, old_v: torch.Tensor, returns: torch.Tens
     return 0.5 * err.mean()
 
 
-# ------------------------------------------------------------------------------------------------- env helpers
-def to_numpy(x) -> np.ndarray:
-    """numpy view of an env output (numpy array, torch tensor or scalar)."""
-    if isinstance(x, torch.Tensor):
-        return x.detach().cpu().numpy()
-    return np.asarray(x)
-
-
-def get_autoreset_mode(env) -> AutoresetMode:
-    """The env's ``metadata["autoreset_mode"]`` (gymnasium's default NEXT_STEP when absent); DISABLED is rejected."""
-    mode = env.metadata.get("autoreset_mode", AutoresetMode.NEXT_STEP)
-    mode = mode if isinstance(mode, AutoresetMode) else AutoresetMode(mode)
-    if mode == AutoresetMode.DISABLED:
-        raise ValueError("vector env has autoreset_mode DISABLED; training needs NEXT_STEP or SAME_STEP autoreset")
-    return mode
-
-
-def successor_obs(next_obs: np.ndarray, info: dict, dones: np.ndarray, mode: AutoresetMode) -> np.ndarray:
-    """True next observations (N, obs_dim): ``info["final_obs"]`` rows replace reset ones in SAME_STEP mode."""
-    if mode != AutoresetMode.SAME_STEP or not dones.any():
-        return next_obs
-    if "final_obs" not in info:
-        raise KeyError("SAME_STEP autoreset env ended an episode without info['final_obs']")
-    final = info["final_obs"]
-    out = next_obs.copy()
-    idx = np.flatnonzero(dones)
-    if isinstance(final, np.ndarray) and final.dtype == object:  # SyncVectorEnv: one array per env, None elsewhere
-        out[idx] = np.stack([np.asarray(final[i], dtype=out.dtype) for i in idx])
-    else:
-        out[idx] = to_numpy(final)[idx]
-    return out
-
-
-def info_sums(info: dict, valid: np.ndarray, keys=None, prefix: str | None = None) -> dict[str, tuple[float, int]]:
-    """(sum, count) over ``valid`` rows of per-env info entries (N,), selected by name or by ``prefix``.
-
-    Respects gymnasium's ``info["_key"]`` masks; non-numeric or differently shaped entries are skipped.
-    """
-    out = {}
-    for key, value in info.items():
-        if key.startswith("_") or not ((keys is not None and key in keys) or (prefix and key.startswith(prefix))):
-            continue
-        try:
-            arr = to_numpy(value).astype(np.float64)
-        except (TypeError, ValueError):
-            continue
-        if arr.shape != valid.shape:
-            continue
-        mask = valid & to_numpy(info.get("_" + key, np.ones_like(valid))).astype(bool)
-        out[key] = (float(arr[mask].sum()), int(mask.sum()))
-    return out
-
-
-def add_sums(acc: dict[str, list], sums: dict[str, tuple[float, int]]) -> None:
-    """Accumulate ``info_sums`` results into ``acc[key] = [sum, count]``."""
-    for key, (s, n) in sums.items():
-        a = acc.setdefault(key, [0.0, 0])
-        a[0] += s
-        a[1] += n
-
-
 # ------------------------------------------------------------------------------------------------------ agent
+UPDATE_STATS = ("policy_loss", "value_loss", "entropy", "approx_kl", "clipfrac", "grad_norm")
+"""Per-minibatch statistics of ``PPO.update``, averaged over the update."""
+
+
 class PPO:
     """PPO trainer holding the actor, critic, normalisers, optimiser and the env's current observation.
 
@@ -232,6 +187,8 @@ class PPO:
         self.act_low = torch.as_tensor(env.single_action_space.low, dtype=torch.float32)
         self.act_high = torch.as_tensor(env.single_action_space.high, dtype=torch.float32)
         self.mode = get_autoreset_mode(env)
+        in_workers = cfg.rollout_in_workers and hasattr(env.unwrapped, "run_async")
+        self.rollouts = WorkerRollouts(env.unwrapped, cfg.num_steps, cfg.seed) if in_workers else None
         self.start_step = self.global_step = int(start_step)
         self.iteration = int(start_iteration)
         self.reset_env(cfg.seed)
@@ -241,9 +198,13 @@ class PPO:
         return self.start_step + self.cfg.num_env_steps
 
     def reset_env(self, seed: int | None) -> None:
-        """Reset all envs and the per-episode bookkeeping."""
+        """Reset all envs and the per-episode bookkeeping (a rollout in flight in the workers is dropped)."""
+        if self.rollouts is not None:
+            self.rollouts.discard()
         obs, _ = self.env.reset(seed=seed, options={"stagger": True} if self.cfg.stagger_episodes else None)
         self._obs = torch.as_tensor(to_numpy(obs), dtype=torch.float32).reshape(self.num_envs, -1)
+        if self.rollouts is not None:
+            self.rollouts.restart(self._obs.numpy())
         self._pending_reset = np.zeros(self.num_envs, dtype=bool)  # NEXT_STEP: next step of these envs only resets
         self._ep_return = np.zeros(self.num_envs)
         self._ep_length = np.zeros(self.num_envs, dtype=np.int64)
@@ -251,10 +212,30 @@ class PPO:
 
     def collect_rollout(self) -> dict:
         """Run ``num_steps`` steps in every env; returns (T, N, ...) tensors plus episode statistics."""
+        raw = self._collect_in_workers() if self.rollouts is not None else self._collect_here()
+        T = self.cfg.num_steps
+        rewards = torch.zeros(T, self.num_envs)
+        for t in range(T):
+            rewards[t] = self.reward_normalizer(raw["rewards"][t], raw["dones"][t], raw["valid"][t])
+        buf = dict(raw, rewards=rewards)
+        with torch.no_grad():
+            buf["values"] = self.critic(buf["obs"])
+            buf["next_values"] = self.critic(buf["next_obs"])
+        terminal = buf["terminations"] if self.cfg.bootstrap_timeouts else buf["dones"]
+        buf["advantages"] = compute_gae(buf["rewards"], buf["values"], buf["next_values"], terminal, buf["dones"],
+                                        self.cfg.gamma, self.cfg.gae_lambda)
+        buf["returns"] = buf["advantages"] + buf["values"]
+        buf["reward_terms"] = {k: s / n for k, (s, n) in raw["reward_terms"].items() if n > 0}
+        return buf
+
+    def _collect_here(self) -> dict:
+        """Step the env from this process: normalised ``obs``/``next_obs`` (T, N, obs_dim), ``actions``, ``logp``,
+        raw ``rewards`` (T, N) float64, ``terminations``/``dones``/``valid`` (T, N) bool, episode statistics."""
         T, N = self.cfg.num_steps, self.num_envs
         obs_dim, act_dim = self._obs.shape[1], self.act_low.shape[0]
         buf = dict(obs=torch.zeros(T, N, obs_dim), next_obs=torch.zeros(T, N, obs_dim),
-                   actions=torch.zeros(T, N, act_dim), logp=torch.zeros(T, N), rewards=torch.zeros(T, N),
+                   actions=torch.zeros(T, N, act_dim), logp=torch.zeros(T, N),
+                   rewards=torch.zeros(T, N, dtype=torch.float64),
                    terminations=torch.zeros(T, N, dtype=torch.bool), dones=torch.zeros(T, N, dtype=torch.bool),
                    valid=torch.ones(T, N, dtype=torch.bool))
         episodes, lengths, terms = [], [], {}
@@ -273,11 +254,10 @@ class PPO:
             valid = ~self._pending_reset
             done = (term | trunc) & valid
             succ = torch.as_tensor(successor_obs(next_obs, info, done, self.mode))
-            valid_t, done_t = torch.as_tensor(valid), torch.as_tensor(done)
             buf["obs"][t], buf["next_obs"][t] = obs_n, self.obs_normalizer(succ)
-            buf["actions"][t], buf["logp"][t] = action, logp
-            buf["rewards"][t] = self.reward_normalizer(torch.as_tensor(reward), done_t, valid_t)
-            buf["terminations"][t], buf["dones"][t], buf["valid"][t] = torch.as_tensor(term & valid), done_t, valid_t
+            buf["actions"][t], buf["logp"][t], buf["rewards"][t] = action, logp, torch.as_tensor(reward)
+            buf["terminations"][t], buf["dones"][t] = torch.as_tensor(term & valid), torch.as_tensor(done)
+            buf["valid"][t] = torch.as_tensor(valid)
             self._ep_return[valid] += reward[valid]
             self._ep_length[valid] += 1
             for i in np.flatnonzero(done):
@@ -288,16 +268,26 @@ class PPO:
             if self.mode == AutoresetMode.NEXT_STEP:
                 self._pending_reset = done
             self._obs = torch.as_tensor(next_obs)
-        with torch.no_grad():
-            buf["values"] = self.critic(buf["obs"])
-            buf["next_values"] = self.critic(buf["next_obs"])
-        terminal = buf["terminations"] if self.cfg.bootstrap_timeouts else buf["dones"]
-        buf["advantages"] = compute_gae(buf["rewards"], buf["values"], buf["next_values"], terminal, buf["dones"],
-                                        self.cfg.gamma, self.cfg.gae_lambda)
-        buf["returns"] = buf["advantages"] + buf["values"]
-        buf["episode_returns"], buf["episode_lengths"] = episodes, lengths
-        buf["reward_terms"] = {k: s / n for k, (s, n) in terms.items() if n > 0}
-        return buf
+        return dict(buf, episode_returns=episodes, episode_lengths=lengths, reward_terms=terms)
+
+    def _collect_in_workers(self) -> dict:
+        """``_collect_here``'s output from a rollout the env workers collected (``WorkerRollouts``).
+
+        Observations are normalised with the statistics the actions were sampled with, and then folded into the
+        running statistics. With ``overlap_rollout`` the next rollout is started before this one is returned."""
+        if not self.rollouts.pending:
+            self.rollouts.start(self.actor, self.obs_normalizer)
+        raw = self.rollouts.wait()
+        behaviour = raw.pop("behaviour_normalizer")
+        obs, next_obs = torch.as_tensor(raw["obs"]), torch.as_tensor(raw["next_obs"])
+        self.obs_normalizer.update(obs.reshape(-1, obs.shape[-1]))
+        if self.cfg.overlap_rollout and self.global_step + obs.shape[0] * obs.shape[1] < self.end_step:
+            self.rollouts.start(self.actor, self.obs_normalizer)
+        out = {k: torch.as_tensor(v) for k, v in raw.items() if isinstance(v, np.ndarray)}
+        out.update(obs=behaviour(obs), next_obs=behaviour(next_obs), valid=torch.ones_like(out["dones"]),
+                   episode_returns=raw["episode_returns"], episode_lengths=raw["episode_lengths"],
+                   reward_terms=raw["reward_terms"])
+        return out
 
     def update(self, buf: dict) -> dict:
         """``ppo_epoch`` epochs of minibatch updates on the valid transitions of a rollout; returns mean losses."""
@@ -307,12 +297,11 @@ class PPO:
              for k in ("obs", "actions", "logp", "advantages", "returns", "values")}
         n = b["obs"].shape[0]
         params = [*self.actor.parameters(), *self.critic.parameters()]
-        stats = dict(policy_loss=[], value_loss=[], entropy=[], approx_kl=[], clipfrac=[], grad_norm=[])
-        for _ in range(cfg.ppo_epoch):
-            for idx in torch.randperm(n).tensor_split(min(cfg.num_mini_batch, n)):
-                dist = self.actor.distribution(b["obs"][idx])
-                new_logp = dist.log_prob(b["actions"][idx]).sum(-1)
-                entropy = dist.entropy().sum(-1).mean()
+        batches = min(cfg.num_mini_batch, n)
+        stats = torch.zeros(cfg.ppo_epoch * batches, len(UPDATE_STATS))   # read once at the end: no sync per step
+        for epoch in range(cfg.ppo_epoch):
+            for k, idx in enumerate(torch.randperm(n).tensor_split(batches)):
+                new_logp, entropy = self.actor.log_prob(b["obs"][idx], b["actions"][idx])
                 adv = b["advantages"][idx]
                 if cfg.norm_adv and adv.numel() > 1:
                     adv = (adv - adv.mean()) / (adv.std() + 1e-8)
@@ -326,13 +315,11 @@ class PPO:
                 self.optimizer.step()
                 with torch.no_grad():
                     log_ratio = new_logp - b["logp"][idx]
-                    stats["approx_kl"].append(((log_ratio.exp() - 1) - log_ratio).mean().item())
-                    stats["clipfrac"].append(((log_ratio.exp() - 1).abs() > cfg.clip_param).float().mean().item())
-                stats["policy_loss"].append(pg_loss.item())
-                stats["value_loss"].append(v_loss.item())
-                stats["entropy"].append(entropy.item())
-                stats["grad_norm"].append(float(grad_norm))
-        out = {k: float(np.mean(v)) for k, v in stats.items()}
+                    ratio = log_ratio.exp()
+                    stats[epoch * batches + k] = torch.stack([
+                        pg_loss, v_loss, entropy, ((ratio - 1) - log_ratio).mean(),
+                        ((ratio - 1).abs() > cfg.clip_param).float().mean(), grad_norm])
+        out = dict(zip(UPDATE_STATS, stats.mean(0).tolist()))
         var_ret = b["returns"].var().item()
         out["explained_variance"] = float("nan") if var_ret == 0 else 1 - (b["returns"] - b["values"]).var().item() / var_ret
         return out
@@ -365,6 +352,8 @@ class PPO:
             metrics = self.train_iteration()
             if callback is not None:
                 callback(self, metrics)
+        if self.rollouts is not None:
+            self.rollouts.discard()
 
     def state_dict(self) -> dict:
         """Everything needed to continue training (tensors, dicts and numbers only)."""

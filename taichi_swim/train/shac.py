@@ -21,7 +21,8 @@ import torch
 
 from .networks import Critic, GaussianActor
 from .normalization import ObsNormalizer
-from .ppo import add_sums, compute_gae, info_sums, require
+from .ppo import compute_gae, require
+from .rollout import add_sums, info_sums
 
 
 @runtime_checkable
