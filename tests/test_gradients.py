@@ -212,6 +212,30 @@ def test_flat_water_backward_from_saved_window_matches_refill_and_finite_differe
     check_directional(f, [targets, ms], ["actions", "mass_scale"], rng)
 
 
+def test_grid_water_backward_from_saved_window_matches_refill(stepper, monkeypatch):
+    """Grid water: the backward restoring each window's body slots and the water of its fluid-refresh steps gives
+    the gradient of refilling every slot with the fast kernels (the water adjoints read no other slot), for the
+    start state, the water and the targets of three control steps."""
+    rng = np.random.default_rng(6)
+    state = start_state(stepper, 1.0, rng)
+    weights = [torch.tensor(rng.normal(size=s.shape)) for s in state]
+    targets = torch.tensor(rng.uniform(-0.3, 0.3, (3, N, 2)))
+    ms, mt = torch.tensor(1.0, dtype=torch.float64), torch.full((2,), 20.0, dtype=torch.float64)
+
+    def gradients():
+        xs = [x.clone().requires_grad_(True) for x in state[:3] + [targets]]
+        rollout_loss(stepper, xs[:3] + state[3:], list(xs[3]), ms, mt, weights).backward()
+        return [x.grad for x in xs]
+    saved = gradients()
+    assert len(stepper.capture_window()) > 2, "grid water should save the window's slots"
+    monkeypatch.setattr(stepper, "capture_window", lambda: [])
+    refilled = gradients()
+    monkeypatch.undo()
+    for name, a, b in zip(["q", "qd", "eta", "targets"], saved, refilled):
+        assert a.abs().max() > 0, name
+        assert torch.allclose(a, b, rtol=1e-12, atol=0), (name, (a - b).abs().max())
+
+
 def test_torch_bridge_passes_gradcheck(stepper):
     rng = np.random.default_rng(2)
     state = start_state(stepper, 1.0, rng)

@@ -180,11 +180,13 @@ class Model:
         self.jrot = ti.Matrix.field(3, 3, real, nb)
         self.lower, self.upper = ti.field(real, nb), ti.field(real, nb)
         self.has_lower, self.has_upper = ti.field(ti.i32, nb), ti.field(ti.i32, nb)
-        self.damping, self.friction = ti.field(real, nb, needs_grad=requires_grad), ti.field(real, nb)
+        # requires_grad: gradients of the differentiable parameters only (max_torque, mass_scale); the per-body
+        # masses, inertias and damping have none, so the adjoints skip their per-body atomic accumulations
+        self.damping, self.friction = ti.field(real, nb), ti.field(real, nb)
         self.max_torque = ti.field(real, nb, needs_grad=requires_grad)
-        self.mass = ti.field(real, nb, needs_grad=requires_grad)
+        self.mass = ti.field(real, nb)
         self.com = ti.Vector.field(3, real, nb)
-        self.inertia = ti.Matrix.field(3, 3, real, nb, needs_grad=requires_grad)
+        self.inertia = ti.Matrix.field(3, 3, real, nb)
         self.mass_scale = ti.field(real, (), needs_grad=requires_grad)
         self.torque_scale = ti.field(real, nb)
         ngf = max(ng, 1)

@@ -16,8 +16,6 @@ drag switching on or off as its normal velocity relative to the water changes si
 joint limit (the env clamps it), and the clamps of the submerged fractions when a box fully enters or leaves
 the water (smoothed over 1 mm).
 """
-from __future__ import annotations
-
 import numpy as np
 import taichi as ti
 import torch
@@ -30,6 +28,25 @@ def _water_fields(sim: Simulator):
     if w is None or not w.has_grid:
         return []
     return [w.eta, w.u, w.v, w.disp_in]
+
+
+@ti.func
+def _slot_index(field: ti.template(), k, I):
+    return ti.Vector([k] + [I[d] for d in ti.static(range(len(field.shape) - 1))])
+
+
+@ti.kernel
+def _write_slot(field: ti.template(), k: ti.i32, src: ti.types.ndarray()):
+    """field[k] = src (src: one slot of the field, e.g. (N, nq) of q)."""
+    for I in ti.grouped(src):
+        field[_slot_index(field, k, I)] = src[I]
+
+
+@ti.kernel
+def _read_slot(field: ti.template(), k: ti.i32, out: ti.types.ndarray()):
+    """out = field[k] (out: one slot of the field)."""
+    for I in ti.grouped(out):
+        out[I] = field[_slot_index(field, k, I)]
 
 
 class DiffStepper:
@@ -49,14 +66,14 @@ class DiffStepper:
         self.water_substeps = sim.fluid.S if self.water_fields else 1
         self.dtype = torch.float64 if sim.q.dtype == ti.f64 else torch.float32
 
-    # ------------------------------------------------------------------ host <-> fields
+    # ------------------------------------------------------------------ host <-> fields (one slot per launch)
     def _set_slot(self, field, k, value: torch.Tensor):
-        arr = field.to_numpy()
-        arr[k] = value.detach().cpu().numpy()
-        field.from_numpy(arr)
+        _write_slot(field, k, value.detach().cpu().to(self.dtype).contiguous())
 
     def _get_slot(self, field, k) -> torch.Tensor:
-        return torch.from_numpy(field.to_numpy()[k])
+        out = torch.empty(field.shape[1:], dtype=self.dtype)
+        _read_slot(field, k, out)
+        return out
 
     def load(self, state, control, params) -> None:
         """Write state tensors into slot 0, the control and the parameters into the fields."""
@@ -102,20 +119,29 @@ class DiffStepper:
         self.sim.steps(0, self.steps)
         return self.read_output()
 
+    def _water_refresh_slots(self) -> list[int]:
+        """Internal water slots of the fluid-refresh steps after step 0, whose surface and velocities the
+        reverse pass reads (the water adjoints themselves are linear and read no values)."""
+        fluid = self.sim.fluid
+        return [t * fluid.S for t in range(fluid.refresh_every, self.steps, fluid.refresh_every)]
+
     def capture_window(self) -> list[torch.Tensor]:
         """After ``forward``: what ``backward`` needs of the window's slots so it need not rerun them, as tensors
         [q (T+1, N, nq), qd (T+1, N, nv), fluid force and torque (R, N, nb, 3) at the R fluid-refresh steps
-        whose value later steps hold]. Empty with a water grid (its slots are refilled instead)."""
-        if self.water_fields:
-            return []
+        whose value later steps hold] and, with a water grid, eta, u, v at the refresh steps after step 0
+        (e.g. (1, N, R, R), (1, N, R+1, R), (1, N, R, R+1): the other water slots are never read backward)."""
         sim = self.sim
         window = [torch.from_numpy(sim.q.to_numpy()), torch.from_numpy(sim.qd.to_numpy())]
         if sim.refresh_every > 1:
             window += [torch.from_numpy(f.to_numpy()[0:self.steps:sim.refresh_every])
                        for f in (sim.fluid_f, sim.fluid_t)]
+        if self.water_fields:
+            slots = self._water_refresh_slots()
+            window += [torch.stack([self._get_slot(f, k) for k in slots]) if slots else torch.empty(0)
+                       for f in self.water_fields[:3]]
         return window
 
-    def _restore_window(self, window: list[torch.Tensor]) -> None:
+    def _restore_window(self, window: list[torch.Tensor], state) -> None:
         sim = self.sim
         sim.q.from_numpy(window[0].numpy())
         sim.qd.from_numpy(window[1].numpy())
@@ -123,6 +149,12 @@ class DiffStepper:
             held = np.minimum(np.arange(sim.T) // sim.refresh_every, len(window[2]) - 1)
             sim.fluid_f.from_numpy(window[2].numpy()[held])
             sim.fluid_t.from_numpy(window[3].numpy()[held])
+        if self.water_fields:
+            for f, x in zip(self.water_fields, state[2:]):
+                self._set_slot(f, 0, x)
+            for f, saved in zip(self.water_fields[:3], window[-3:]):
+                for k, x in zip(self._water_refresh_slots(), saved):
+                    self._set_slot(f, k, x)
 
     def backward(self, state, control, params, grads, window=None):
         """Vector-Jacobian product of one control step. ``grads`` match ``read_output``'s tensors (None = 0);
@@ -131,7 +163,7 @@ class DiffStepper:
         sim, T = self.sim, self.steps
         if window:
             self._load_control(control, params)
-            self._restore_window(window)         # slot 0 of the window is ``state``
+            self._restore_window(window, state)  # slot 0 of the window is ``state``
         else:
             self.load(state, control, params)
             sim.steps(0, T)                      # refill every slot of the window (fast kernels)
@@ -142,9 +174,7 @@ class DiffStepper:
         slots = [T, T] + [T * self.water_substeps] * len(self.water_fields)
         for f, k, g in zip(fields, slots, g_state):
             if g is not None:
-                grad = f.grad.to_numpy()
-                grad[k] = g.detach().cpu().numpy()
-                f.grad.from_numpy(grad)
+                self._set_slot(f.grad, k, g)
         launches = self._kinematics_launches(T)
         for kernel, args in launches:
             kernel(*args)
@@ -169,12 +199,15 @@ class DiffStepper:
         return torch.tensor(0.0 if fluid is None else fluid.config.drag_parameter, dtype=self.dtype)
 
     def _zero_all_grads(self):
+        """Zero the gradients the reverse pass accumulates into: state, control, parameters, and with a water
+        grid its state slots and (one launch) the sources of every step."""
         sim = self.sim
         for f in [sim.q, sim.qd, sim.tau, sim.target, sim.fluid_f, sim.fluid_t, sim.model.mass_scale,
-                  sim.model.max_torque, sim.model.mass, sim.model.inertia, sim.model.damping]:
+                  sim.model.max_torque] + self.water_fields:
             f.grad.fill(0)
         if sim.fluid is not None:
-            sim.fluid.zero_grads()
+            sim.fluid.drag.grad[None] = 0.0
+            sim.fluid.zero_intermediate_grads()
 
 
 class ControlStep(torch.autograd.Function):

@@ -62,7 +62,8 @@ class Simulator:
         self.aw, self.av = vec(), vec()
         self.ext_f, self.ext_t = vec(), vec()      # world force and torque about the body origin (contacts)
         self.fl_f, self.fl_t = vec(), vec()        # fluid accumulators of the current refresh
-        self.user_f, self.user_t = vec(), vec()    # user external wrench (world, about the body origin)
+        # user external wrench (world, about the body origin); an input without gradient
+        self.user_f, self.user_t = (ti.Vector.field(3, real, (N, nb)) for _ in range(2))
         self.qdd = ti.field(real, (N, model.nv), needs_grad=g)
         self.corner_near = ti.field(ti.i32, (N, max(model.ng, 1) * 8))   # contact flags of the current step
         self.pair_touch = ti.field(ti.i32, (N, max(model.num_pairs, 1)))
@@ -224,6 +225,19 @@ class Simulator:
         Rb = self.Rw[e, b]
         f, tq = self.fluid.box_wrench(t, e, c, R, m.geom_half[g], mv(Rb, self.v[e, b]), mv(Rb, self.w[e, b]),
                                       self.pw[e, b])
+        self.fl_f[e, b] += f
+        self.fl_t[e, b] += tq
+
+    @ti.func
+    def _fluid_geom_no_deposit(self, t, e, g):
+        """``_fluid_geom`` without the water source deposits (same wrench)."""
+        m = self.model
+        b = m.geom_body[g]
+        R = mm(self.Rw[e, b], m.geom_rot[g])
+        c = self.pw[e, b] + mv(self.Rw[e, b], m.geom_pos[g])
+        Rb = self.Rw[e, b]
+        f, tq = self.fluid.box_wrench_no_deposit(t, e, c, R, m.geom_half[g], mv(Rb, self.v[e, b]),
+                                                 mv(Rb, self.w[e, b]), self.pw[e, b])
         self.fl_f[e, b] += f
         self.fl_t[e, b] += tq
 
@@ -442,6 +456,45 @@ class Simulator:
                 self.fluid.step_env(t, e, m.params.dt)
 
     @ti.kernel
+    def _recompute_kinematics_forces(self, t: ti.i32):
+        """``_fast_kinematics_forces`` for a reverse pass: first zeroes the gradients of the step's intermediates
+        (the adjoints accumulate into them); no water deposits (the adjoints need no source values)."""
+        m = self.model
+        ti.loop_config(serialize=self.serial)
+        for e in range(self.N):
+            self._zero_intermediate_grads_env(e)
+            self._kin_root(t, e)
+            for b in range(1, m.nb):
+                self._kin_body(t, e, b)
+            self._mark_contacts_env(e)
+            if ti.static(m.params.floor):
+                for g, k in ti.ndrange(m.ng, 8):
+                    if self.corner_near[e, g * 8 + k]:
+                        self._floor_contact_corner(e, g, k)
+            if ti.static(m.has_pairs):
+                for k in range(m.num_pairs):
+                    if self.pair_touch[e, k]:
+                        self._self_collision_pair(e, k)
+            if ti.static(self.has_fluid):
+                if t % self.refresh_every == 0:
+                    for g in range(m.ng):
+                        self._fluid_geom_no_deposit(t, e, g)
+
+    @ti.kernel
+    def _recompute_accelerations(self, t: ti.i32):
+        """``_fast_accelerations_integrate`` for a reverse pass: accelerations and the integrated body state,
+        without the water step (the adjoints need no water values after slot t, and slot t+1 is in place)."""
+        m = self.model
+        ti.loop_config(serialize=self.serial)
+        for e in range(self.N):
+            self._aba_root_acc(e)
+            for b in range(1, m.nb):
+                self._aba_acc_body(e, b)
+            for k in range(m.nj):
+                self._integrate_dof(t, e, k)
+            self._integrate_root(t, e)
+
+    @ti.kernel
     def _fast_kinematics(self, t: ti.i32):
         ti.loop_config(serialize=self.serial)
         for e in range(self.N):
@@ -572,14 +625,20 @@ class Simulator:
 
     @ti.kernel
     def _zero_intermediate_grads(self):
-        for e, b in ti.ndrange(self.N, self.model.nb):
+        for e in range(self.N):
+            self._zero_intermediate_grads_env(e)
+
+    @ti.func
+    def _zero_intermediate_grads_env(self, e):
+        """Zero env e's gradients of the per-step intermediates (serial over its bodies)."""
+        for b in range(self.model.nb):
             for f in ti.static(self._intermediate_vector_fields()):
                 f.grad[e, b] = ti.Vector.zero(float, 3)
             for f in ti.static(self._intermediate_matrix_fields()):
                 f.grad[e, b] = ti.Matrix.zero(float, 3, 3)
             for f in ti.static([self.D, self.u, self.tauj, self.arm]):
                 f.grad[e, b] = 0.0
-        for e, k in ti.ndrange(self.N, self.model.nv):
+        for k in range(self.model.nv):
             self.qdd.grad[e, k] = 0.0
 
     def _intermediate_vector_fields(self):
@@ -590,16 +649,16 @@ class Simulator:
         return [self.E, self.Rw, self.IA, self.IB, self.IC]
 
     def backward_step(self, t: int) -> None:
-        """Reverse-mode through step t: recompute its intermediates from slot t (fast path), then run the adjoints
-        of the differentiable launches.
+        """Reverse-mode through step t: recompute its body intermediates from slot t (fast path, which leaves
+        every intermediate as the differentiable launches do), then run the adjoints of those launches.
 
-        Gradients w.r.t. slot t+1 (``q.grad[t+1]`` ...) must be set; they are propagated into slot t,
-        the control fields and the model parameters (accumulated).
+        Gradients w.r.t. slot t+1 (``q.grad[t+1]`` ...) must be set, and with a water grid those of the sources
+        of slot t zeroed (``fluid.zero_intermediate_grads``); they are propagated into slot t, the control
+        fields and the model parameters (accumulated). Reads the water state of slot t only.
         """
-        self._fast_steps(t, 1)          # the fast kernels leave every intermediate as the launches below do
-        self._zero_intermediate_grads()
-        if self.fluid is not None and self.fluid.has_grid:
-            self.fluid.zero_intermediate_grads()
+        self._recompute_kinematics_forces(t)
+        self._fast_articulated_inertia(t)
+        self._recompute_accelerations(t)
         for kernel, args in reversed(self.step_launches(t, adjoint=True)):
             kernel.grad(*args)
 

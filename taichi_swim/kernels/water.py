@@ -437,7 +437,8 @@ class WaterGrid:
     def zero_intermediate_grads(self, t: int | None = None) -> None:
         """Zero the gradients of the sources of slot t and of step t's inner substep slots (None: every slot).
 
-        Call before the reverse pass of step t (the engine's ``backward_step`` does; ``step_grad`` does it itself).
+        Call before the reverse pass of step t (``step_grad`` does it itself; ``DiffStepper.backward`` zeroes every
+        slot once per control step, as each slot's are touched by its own step's reverse pass only).
         Passing t touches one slot instead of all time_len.
         """
         if self.has_grid and self.requires_grad:
