@@ -156,6 +156,7 @@ def ppo_value_loss(new_v: torch.Tensor, old_v: torch.Tensor, returns: torch.Tens
 
 
 # ------------------------------------------------------------------------------------------------------ agent
+MINIBATCH_KEYS = ("obs", "actions", "logp", "advantages", "returns", "values")
 UPDATE_STATS = ("policy_loss", "value_loss", "entropy", "approx_kl", "clipfrac", "grad_norm")
 """Per-minibatch statistics of ``PPO.update``, averaged over the update."""
 
@@ -293,20 +294,20 @@ class PPO:
         """``ppo_epoch`` epochs of minibatch updates on the valid transitions of a rollout; returns mean losses."""
         cfg = self.cfg
         valid = buf["valid"].reshape(-1)
-        b = {k: buf[k].reshape(-1, *buf[k].shape[2:])[valid]
-             for k in ("obs", "actions", "logp", "advantages", "returns", "values")}
+        b = {k: buf[k].reshape(-1, *buf[k].shape[2:])[valid] for k in MINIBATCH_KEYS}
         n = b["obs"].shape[0]
         params = [*self.actor.parameters(), *self.critic.parameters()]
         batches = min(cfg.num_mini_batch, n)
         stats = torch.zeros(cfg.ppo_epoch * batches, len(UPDATE_STATS))   # read once at the end: no sync per step
         for epoch in range(cfg.ppo_epoch):
-            for k, idx in enumerate(torch.randperm(n).tensor_split(batches)):
-                new_logp, entropy = self.actor.log_prob(b["obs"][idx], b["actions"][idx])
-                adv = b["advantages"][idx]
+            perm = torch.randperm(n)       # shuffled once per epoch: minibatches are then contiguous views
+            minibatches = zip(*(b[key][perm].tensor_split(batches) for key in MINIBATCH_KEYS))
+            for k, (obs, actions, old_logp, adv, returns, old_values) in enumerate(minibatches):
+                new_logp, entropy = self.actor.log_prob(obs, actions)
                 if cfg.norm_adv and adv.numel() > 1:
                     adv = (adv - adv.mean()) / (adv.std() + 1e-8)
-                pg_loss = ppo_policy_loss(new_logp, b["logp"][idx], adv, cfg.clip_param)
-                v_loss = ppo_value_loss(self.critic(b["obs"][idx]), b["values"][idx], b["returns"][idx],
+                pg_loss = ppo_policy_loss(new_logp, old_logp, adv, cfg.clip_param)
+                v_loss = ppo_value_loss(self.critic(obs), old_values, returns,
                                         cfg.clip_param if cfg.clip_value_loss else None)
                 loss = pg_loss - cfg.entropy_coef * entropy + cfg.value_loss_coef * v_loss
                 self.optimizer.zero_grad()
@@ -314,7 +315,7 @@ class PPO:
                 grad_norm = torch.nn.utils.clip_grad_norm_(params, cfg.max_grad_norm)
                 self.optimizer.step()
                 with torch.no_grad():
-                    log_ratio = new_logp - b["logp"][idx]
+                    log_ratio = new_logp - old_logp
                     ratio = log_ratio.exp()
                     stats[epoch * batches + k] = torch.stack([
                         pg_loss, v_loss, entropy, ((ratio - 1) - log_ratio).mean(),
