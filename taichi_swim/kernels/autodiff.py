@@ -137,8 +137,11 @@ class DiffStepper:
                        for f in (sim.fluid_f, sim.fluid_t)]
         if self.water_fields:
             slots = self._water_refresh_slots()
-            window += [torch.stack([self._get_slot(f, k) for k in slots]) if slots else torch.empty(0)
-                       for f in self.water_fields[:3]]
+            for f in self.water_fields[:3]:
+                saved = torch.empty((len(slots),) + f.shape[1:], dtype=self.dtype)
+                for i, k in enumerate(slots):
+                    _read_slot(f, k, saved[i])     # in place: a large torch op would wake torch's spinning threads
+                window.append(saved)
         return window
 
     def _restore_window(self, window: list[torch.Tensor], state) -> None:
