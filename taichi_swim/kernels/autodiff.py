@@ -103,15 +103,9 @@ class DiffStepper:
         sim, T = self.sim, self.steps
         out = [self._get_slot(sim.q, T), self._get_slot(sim.qd, T)]
         out += [self._get_slot(f, T * self.water_substeps) for f in self.water_fields]
-        for kernel, args in self._kinematics_launches(T):
-            kernel(*args)
+        self.sim.k_kinematics(T)
         out += [torch.from_numpy(sim.pw.to_numpy()), torch.from_numpy(sim.Rw.to_numpy())]
         return out
-
-    def _kinematics_launches(self, t):
-        m = self.sim.model
-        return [(self.sim.k_kin_root, (t,))] + [(self.sim.k_kin_level, (t, d, len(m.levels[d])))
-                                                  for d in range(1, m.num_levels)]
 
     def forward(self, state, control, params):
         """Run one control step (fast kernels); returns the output tensors (see ``read_output``)."""
@@ -178,16 +172,13 @@ class DiffStepper:
         for f, k, g in zip(fields, slots, g_state):
             if g is not None:
                 self._set_slot(f.grad, k, g)
-        launches = self._kinematics_launches(T)
-        for kernel, args in launches:
-            kernel(*args)
+        sim.k_kinematics(T)
         sim._zero_intermediate_grads()
         if g_pw is not None:
             sim.pw.grad.from_numpy(g_pw.detach().cpu().numpy())
         if g_Rw is not None:
             sim.Rw.grad.from_numpy(g_Rw.detach().cpu().numpy())
-        for kernel, args in reversed(launches):
-            kernel.grad(*args)
+        sim.k_kinematics.grad(T)
         for t in range(T - 1, -1, -1):
             sim.backward_step(t)
         out = [self._get_slot(f.grad, 0) for f in fields]

@@ -530,14 +530,15 @@ class Simulator:
 
     # ------------------------------------------------------------------ differentiable path kernels
     @ti.kernel
-    def k_kin_root(self, t: ti.i32):
+    def k_kinematics(self, t: ti.i32):
+        """Body poses and velocities of slot t: the root, then one parallel loop per tree level (unrolled; each
+        loop reads only what earlier loops wrote, and the adjoint kernel runs the loops' adjoints in reverse)."""
+        m = self.model
         for e in range(self.N):
             self._kin_root(t, e)
-
-    @ti.kernel
-    def k_kin_level(self, t: ti.i32, level: ti.i32, count: ti.i32):
-        for e, i in ti.ndrange(self.N, count):
-            self._kin_body(t, e, self.model.level_body[level, i])
+        for d in ti.static(range(1, m.num_levels)):
+            for e, i in ti.ndrange(self.N, ti.static(len(m.levels[d]))):
+                self._kin_body(t, e, m.level_body[d, i])
 
     @ti.kernel
     def k_mark_contacts(self):
@@ -546,16 +547,21 @@ class Simulator:
             self._mark_contacts_env(e)
 
     @ti.kernel
-    def k_floor(self):
-        for e, g, k in ti.ndrange(self.N, self.model.ng, 8):
-            if self.corner_near[e, g * 8 + k]:
-                self._floor_contact_corner(e, g, k)
-
-    @ti.kernel
-    def k_self_collision(self):
-        for e, k in ti.ndrange(self.N, self.model.num_pairs):
-            if self.pair_touch[e, k]:
-                self._self_collision_pair(e, k)
+    def k_contacts(self):
+        """Floor contact of the flagged box corners and self-collision of the touching sphere pairs, in one loop
+        (one parallel task: both only add to ext_f / ext_t)."""
+        m = self.model
+        corners = ti.static(m.ng * 8 if m.params.floor else 0)
+        pairs = ti.static(m.num_pairs if m.has_pairs else 0)
+        for e, c in ti.ndrange(self.N, corners + pairs):
+            if c < corners:
+                if ti.static(m.params.floor):
+                    if self.corner_near[e, c]:
+                        self._floor_contact_corner(e, c // 8, c % 8)
+            else:
+                if ti.static(m.has_pairs):
+                    if self.pair_touch[e, c - corners]:
+                        self._self_collision_pair(e, c - corners)
 
     @ti.kernel
     def k_fluid(self, t: ti.i32):
@@ -594,15 +600,11 @@ class Simulator:
         """The differentiable path of step t as a list of (kernel, args) launches, in order. ``adjoint``: only
         those with an adjoint (the contact flags come from the fast recompute then)."""
         m = self.model
-        launches = [(self.k_kin_root, (t,))]
-        for d in range(1, m.num_levels):
-            launches.append((self.k_kin_level, (t, d, len(m.levels[d]))))
-        if not adjoint and (m.params.floor or m.has_pairs):
-            launches.append((self.k_mark_contacts, ()))
-        if m.params.floor:
-            launches.append((self.k_floor, ()))
-        if m.has_pairs:
-            launches.append((self.k_self_collision, ()))
+        launches = [(self.k_kinematics, (t,))]
+        if m.params.floor or m.has_pairs:
+            if not adjoint:
+                launches.append((self.k_mark_contacts, ()))
+            launches.append((self.k_contacts, ()))
         if self.fluid is not None and t % self.refresh_every == 0:
             if self.fluid.has_grid:
                 launches.append((self.fluid.clear_sources, (t,)))
