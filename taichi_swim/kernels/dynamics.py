@@ -585,13 +585,14 @@ class Simulator:
             self._aba_root_acc(e)
 
     @ti.kernel
-    def k_aba_acc_level(self, level: ti.i32, count: ti.i32):
-        for e, i in ti.ndrange(self.N, count):
-            self._aba_acc_body(e, self.model.level_body[level, i])
-
-    @ti.kernel
-    def k_integrate(self, t: ti.i32):
-        for e, k in ti.ndrange(self.N, self.model.nj):
+    def k_accelerations_integrate(self, t: ti.i32):
+        """Body accelerations, one parallel loop per tree level from the root's (unrolled, as in
+        ``k_kinematics``), then slot t+1 of the state."""
+        m = self.model
+        for d in ti.static(range(1, m.num_levels)):
+            for e, i in ti.ndrange(self.N, ti.static(len(m.levels[d]))):
+                self._aba_acc_body(e, m.level_body[d, i])
+        for e, k in ti.ndrange(self.N, m.nj):
             self._integrate_dof(t, e, k)
         for e in range(self.N):
             self._integrate_root(t, e)
@@ -613,9 +614,7 @@ class Simulator:
         for d in range(m.num_levels - 1, 0, -1):
             launches.append((self.k_aba_level, (d, len(m.levels[d]))))
         launches.append((self.k_aba_root, ()))
-        for d in range(1, m.num_levels):
-            launches.append((self.k_aba_acc_level, (d, len(m.levels[d]))))
-        launches.append((self.k_integrate, (t,)))
+        launches.append((self.k_accelerations_integrate, (t,)))
         if self.fluid is not None and self.fluid.has_grid:
             launches.extend(self.fluid.step_launches(t, m.params.dt))
         return launches
