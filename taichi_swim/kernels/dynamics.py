@@ -580,15 +580,12 @@ class Simulator:
             self._aba_body(e, self.model.level_body[level, i])
 
     @ti.kernel
-    def k_aba_root(self):
-        for e in range(self.N):
-            self._aba_root_acc(e)
-
-    @ti.kernel
     def k_accelerations_integrate(self, t: ti.i32):
-        """Body accelerations, one parallel loop per tree level from the root's (unrolled, as in
+        """The root's acceleration, then the bodies', one parallel loop per tree level (unrolled, as in
         ``k_kinematics``), then slot t+1 of the state."""
         m = self.model
+        for e in range(self.N):
+            self._aba_root_acc(e)
         for d in ti.static(range(1, m.num_levels)):
             for e, i in ti.ndrange(self.N, ti.static(len(m.levels[d]))):
                 self._aba_acc_body(e, m.level_body[d, i])
@@ -613,7 +610,6 @@ class Simulator:
         launches.append((self.k_aba_init, (t,)))
         for d in range(m.num_levels - 1, 0, -1):
             launches.append((self.k_aba_level, (d, len(m.levels[d]))))
-        launches.append((self.k_aba_root, ()))
         launches.append((self.k_accelerations_integrate, (t,)))
         if self.fluid is not None and self.fluid.has_grid:
             launches.extend(self.fluid.step_launches(t, m.params.dt))
