@@ -19,6 +19,9 @@ from .spatial import (axis_angle, cross_force, cross_motion, force_to_parent, in
 # ~exp(-30) of the width times the stiffness (1e-12 N), so skipping is continuous to round-off. (At 10 widths
 # the ~1e-3 N jump showed in finite differences of contact rollouts.)
 CONTACT_CUTOFF_WIDTHS = 30.0
+# Tree levels per launch of the articulated-inertia pass's kernel: its adjoint's compile time grows steeply with
+# the copies of the per-body code (all 9 levels of the humanoid in one kernel: > 10 min), 3 compile in ~1 min.
+ABA_LEVELS_PER_LAUNCH = 3
 
 
 @ti.data_oriented
@@ -575,9 +578,12 @@ class Simulator:
             self._aba_init(t, e, b)
 
     @ti.kernel
-    def k_aba_level(self, level: ti.i32, count: ti.i32):
-        for e, i in ti.ndrange(self.N, count):
-            self._aba_body(e, self.model.level_body[level, i])
+    def k_aba_levels(self, level: ti.i32, counts: ti.types.vector(ABA_LEVELS_PER_LAUNCH, ti.i32)):
+        """Leaves-to-root pass over tree levels level, level-1, ... (one parallel loop each; counts[k] bodies of
+        level level-k, 0 past the root)."""
+        for k in ti.static(range(ABA_LEVELS_PER_LAUNCH)):
+            for e, i in ti.ndrange(self.N, counts[k]):
+                self._aba_body(e, self.model.level_body[level - k, i])
 
     @ti.kernel
     def k_accelerations_integrate(self, t: ti.i32):
@@ -608,8 +614,9 @@ class Simulator:
                 launches.append((self.fluid.clear_sources, (t,)))
             launches.append((self.k_fluid, (t,)))
         launches.append((self.k_aba_init, (t,)))
-        for d in range(m.num_levels - 1, 0, -1):
-            launches.append((self.k_aba_level, (d, len(m.levels[d]))))
+        for d in range(m.num_levels - 1, 0, -ABA_LEVELS_PER_LAUNCH):
+            counts = [len(m.levels[d - k]) if d - k > 0 else 0 for k in range(ABA_LEVELS_PER_LAUNCH)]
+            launches.append((self.k_aba_levels, (d, counts)))
         launches.append((self.k_accelerations_integrate, (t,)))
         if self.fluid is not None and self.fluid.has_grid:
             launches.extend(self.fluid.step_launches(t, m.params.dt))
