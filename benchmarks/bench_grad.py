@@ -99,12 +99,11 @@ class Rollout:
         return loss
 
     def launches_per_control_step(self) -> tuple[int, int]:
-        """Kernel launches of one control step: (forward, backward) (backward: the refill with a water grid, then
-        per step a fast recompute, two gradient-zeroing kernels and the adjoints)."""
+        """Kernel launches of the simulation steps of one control step: (forward, backward) (backward: per step
+        a fast recompute, which also zeroes the intermediates' gradients, and the adjoints)."""
         sim, steps = self.sim, self.stepper.steps
         diff = sum(len(sim.step_launches(t, adjoint=True)) for t in range(steps))
-        refill = 3 * steps if self.stepper.water_fields else 0
-        return 3 * steps, refill + (3 + 2) * steps + diff
+        return 3 * steps, 3 * steps + diff
 
 
 def empty_launch_us() -> float:
@@ -180,10 +179,9 @@ def main():
           "simulator's Taichi fields with gradients, independent of H)")
 
     print(f"\nwhat the backward does per control step: restore the 10-step window's body states saved by the "
-          f"forward (with a water grid, whose slots are too large to keep, refill the window with the fast kernels "
-          f"instead), then per simulation step recompute its intermediates (3 fast kernels) and run the adjoints of "
-          f"its differentiable launches (one kernel per stage and tree level). "
-          f"Empty kernel launch here: {launch_us:.0f} us.")
+          f"forward (with a water grid also its water at the fluid-refresh steps), then per simulation step "
+          f"recompute its intermediates (3 fast kernels) and run the adjoints of its differentiable launches (one "
+          f"kernel per stage, one parallel loop per tree level). Empty kernel launch here: {launch_us:.0f} us.")
     longest = {water: (h, f, b, nf, nb) for water, h, f, b, _, _, nf, nb in results}   # the largest H of each
     for water, (h, f, b, nf, nb) in longest.items():
         print(f"  {water}: {nf} launches forward, ~{nb} backward per control step -> launch cost alone "

@@ -2,11 +2,12 @@
 
 A control step maps (state, control, parameters) to the next state through ``steps`` simulation steps.
 ``ControlStep`` is a ``torch.autograd.Function`` around it: forward runs the fast kernels and keeps its inputs
-(the state at the control-step boundary: checkpointing, memory O(H · state)) and, without a water grid, the body
-states of the window's simulation steps (``DiffStepper.capture_window``, a few kB per env). Backward restores
-them (with a water grid, whose slots would cost ~300 kB per env, it refills the window with the fast kernels
-instead) and, step by step in reverse, recomputes the step's intermediates and runs the adjoints of the
-differentiable kernels (one kernel per stage and tree level).
+(the state at the control-step boundary: checkpointing, memory O(H · state)), the body states of the window's
+simulation steps and, with a water grid, its surface and velocities at the fluid-refresh steps, the only water
+slots the reverse pass reads (``DiffStepper.capture_window``: ~6 kB per env, ~19 kB more with the 32² grid; all
+the grid's slots would cost ~300 kB). Backward restores them and, step by step in reverse, recomputes the step's
+body intermediates and runs the adjoints of the differentiable kernels (one kernel per stage, one parallel loop
+per tree level).
 Chaining ``ControlStep`` over H steps is a differentiable rollout; torch's autograd takes care of the time axis
 across control steps.
 
