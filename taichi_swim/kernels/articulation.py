@@ -11,8 +11,9 @@ Layout (N environments, nb bodies, nq/nv generalised coordinates/velocities, T t
 One simulation step goes from time slot t to t+1. Two executions share the same per-body code:
 
 * the fast path: one kernel launch runs many steps; each env is advanced serially by one thread;
-* the differentiable path: one kernel per stage and tree level (a kernel never reads an element it wrote),
-  so Taichi's reverse mode is exact. Intermediates have no time axis and are recomputed in backward.
+* the differentiable path: one parallel loop per stage and tree level (a loop never reads an element it wrote;
+  a kernel may hold several such loops, whose adjoints Taichi runs in reverse order), so Taichi's reverse mode
+  is exact. Intermediates have no time axis and are recomputed in backward.
 
 Joint springs (PD, limits) and damping are integrated implicitly: their stiffness and damping enter the
 joint-space inertia as ``dt·b + dt²·k`` (exact implicit Euler for diagonal joint-space springs).
