@@ -23,8 +23,11 @@ from ..urdf import humanoid_spec
 REWARD_TERMS = ("head_above_water", "head_clearance", "surface_distance", "rise", "upright", "forward_velocity",
                 "joint_velocity", "joint_limit", "torque", "alive")
 
+# "float" weighs head_clearance 1: once the head is out, head_above_water saturates within ~5 cm and nothing else
+# rewards a margin, so policies hovered the head at the surface and lost it; with the term, PPO's head-up fraction
+# was higher at every checkpoint from 0.8M env steps on (91.5 % against 78.9 % at 2.3M, seed 1, README).
 REWARD_PRESETS = {
-    "float": dict(head_above_water=1.0, head_clearance=0.0, surface_distance=1.0, rise=1.0, upright=0.2,
+    "float": dict(head_above_water=1.0, head_clearance=1.0, surface_distance=1.0, rise=1.0, upright=0.2,
                   forward_velocity=0.0, joint_velocity=0.05, joint_limit=0.05, torque=0.05, alive=0.0),
     "float_sparse": dict(head_above_water=1.0, head_clearance=0.0, surface_distance=0.0, rise=0.0, upright=0.0,
                          forward_velocity=0.0, joint_velocity=0.0, joint_limit=0.0, torque=0.0, alive=0.0),
