@@ -235,7 +235,7 @@ def main():
                     help="step budget of each run, which the learning rate decays over (default: the CLI's)")
     ap.add_argument("--est-fps", type=float, default=2800.0,
                     help="expected training env steps/s, sizes --checkpoint-every (PPO with the CLI defaults on "
-                         "2 shared cores with 2 env workers: 2500-3000)")
+                         "2 shared cores with 2 env workers, rollouts overlapped with the update: 2700-3200)")
     ap.add_argument("--pretrain-steps", type=int, default=None,
                     help=f"hybrid SHAC steps (default: {PRETRAIN_STEPS}, about 4 min of SHAC on the grid water; at "
                          "most a third of the step budget)")

@@ -38,7 +38,7 @@ class PPOConfig:
     """number of parallel environments (CLI: --num-processes)"""
     num_env_steps: int = 2_500_000
     """total environment steps (all envs together) to train for, rounded up to whole rollouts (HumanoidFloat with
-    2 env workers: 22 min on 2 shared cores, head above water 89 % of the episode at the end; README)"""
+    2 env workers: 13–15 min on 2 shared cores, head above water ~90 % of the episode at the end; README)"""
     lr: float = 3e-4
     """Adam learning rate of actor and critic"""
     use_linear_lr_decay: bool = True
