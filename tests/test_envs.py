@@ -210,3 +210,36 @@ def test_stable_baselines3_ppo_runs_on_the_single_env():
     action, _ = model.predict(env.reset(seed=1)[0], deterministic=True)
     assert env.action_space.contains(action.astype(np.float32))
     env.close()
+
+
+def test_vector_env_follows_gymnasium_vector_conventions_like_sync_vector_env():
+    """The native vector env against gymnasium's own SyncVectorEnv of the single env (same-step autoreset):
+    batched spaces are ``batch_space`` of the single ones, every observation lies in the observation space, and
+    without reset noise both give the same observations, rewards, time-out truncations and final observations."""
+    kw = dict(water="flat", episode_length=3, reset_noise_q=0.0, reset_noise_qd=0.0)
+    native = make_vec(**kw)
+    sync = gym.make_vec("taichi_swim/HumanoidFloat-v0", num_envs=N, vectorization_mode="sync",
+                        vector_kwargs=dict(autoreset_mode=gym.vector.AutoresetMode.SAME_STEP), **kw)
+    assert native.metadata["autoreset_mode"] == gym.vector.AutoresetMode.SAME_STEP
+    for space in ("observation_space", "action_space"):
+        assert getattr(native, space) == gym.vector.utils.batch_space(getattr(native, "single_" + space), N)
+        assert getattr(native, "single_" + space) == getattr(sync, "single_" + space)
+    obs_n, _ = native.reset(seed=0)
+    obs_s, _ = sync.reset(seed=0)
+    np.testing.assert_allclose(obs_n, obs_s, rtol=1e-6, atol=1e-6)
+    rng = np.random.default_rng(1)
+    for step in range(4):
+        a = rng.uniform(-1, 1, (N, 23)).astype(np.float32)
+        obs_n, r_n, term_n, trunc_n, info_n = native.step(a)
+        obs_s, r_s, term_s, trunc_s, info_s = sync.step(a)
+        assert native.observation_space.contains(obs_n)
+        np.testing.assert_allclose(obs_n, obs_s, rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose(r_n, r_s, rtol=1e-6, atol=1e-9)
+        np.testing.assert_array_equal(term_n, term_s)
+        np.testing.assert_array_equal(trunc_n, trunc_s)
+        assert trunc_n.all() == (step == 2)
+        if step == 2:
+            final_s = np.stack(info_s["final_obs"])
+            np.testing.assert_allclose(info_n["final_obs"], final_s, rtol=1e-6, atol=1e-6)
+    native.close()
+    sync.close()
