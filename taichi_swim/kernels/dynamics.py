@@ -409,23 +409,30 @@ class Simulator:
     # ------------------------------------------------------------------ fast path
     # Three kernels per step, each over all envs with the bodies of one env looped serially in one thread
     # (one fused kernel compiles super-linearly slower and gains little once launches are per step).
+    @ti.func
+    def _kinematics_contacts_env(self, t, e):
+        """One env's body poses and velocities of slot t (root to leaves), then its floor and self-collision
+        forces, serially in the calling thread (fast path and its recompute)."""
+        m = self.model
+        self._kin_root(t, e)
+        for b in range(1, m.nb):
+            self._kin_body(t, e, b)
+        self._mark_contacts_env(e)
+        if ti.static(m.params.floor):
+            for g, k in ti.ndrange(m.ng, 8):
+                if self.corner_near[e, g * 8 + k]:
+                    self._floor_contact_corner(e, g, k)
+        if ti.static(m.has_pairs):
+            for k in range(m.num_pairs):
+                if self.pair_touch[e, k]:
+                    self._self_collision_pair(e, k)
+
     @ti.kernel
     def _fast_kinematics_forces(self, t: ti.i32):
         m = self.model
         ti.loop_config(serialize=self.serial)
         for e in range(self.N):
-            self._kin_root(t, e)
-            for b in range(1, m.nb):
-                self._kin_body(t, e, b)
-            self._mark_contacts_env(e)
-            if ti.static(m.params.floor):
-                for g, k in ti.ndrange(m.ng, 8):
-                    if self.corner_near[e, g * 8 + k]:
-                        self._floor_contact_corner(e, g, k)
-            if ti.static(m.has_pairs):
-                for k in range(m.num_pairs):
-                    if self.pair_touch[e, k]:
-                        self._self_collision_pair(e, k)
+            self._kinematics_contacts_env(t, e)
             if ti.static(self.has_fluid):
                 if t % self.refresh_every == 0:
                     if ti.static(self.has_grid):
@@ -466,18 +473,7 @@ class Simulator:
         ti.loop_config(serialize=self.serial)
         for e in range(self.N):
             self._zero_intermediate_grads_env(e)
-            self._kin_root(t, e)
-            for b in range(1, m.nb):
-                self._kin_body(t, e, b)
-            self._mark_contacts_env(e)
-            if ti.static(m.params.floor):
-                for g, k in ti.ndrange(m.ng, 8):
-                    if self.corner_near[e, g * 8 + k]:
-                        self._floor_contact_corner(e, g, k)
-            if ti.static(m.has_pairs):
-                for k in range(m.num_pairs):
-                    if self.pair_touch[e, k]:
-                        self._self_collision_pair(e, k)
+            self._kinematics_contacts_env(t, e)
             if ti.static(self.has_fluid):
                 if t % self.refresh_every == 0:
                     for g in range(m.ng):
