@@ -3,7 +3,8 @@
 Layout (N environments, nb bodies, nq/nv generalised coordinates/velocities, T time slots):
 
 * ``Model``   static description and tunable parameters (Taichi fields without env dimension).
-* ``State``   ``q`` (T, N, nq) and ``qd`` (T, N, nv). Floating base: q = [xyz, quat wxyz, joints],
+* state     ``q`` (T, N, nq) and ``qd`` (T, N, nv) time slots of the ``Simulator`` (the user-facing batched
+  ``State`` and ``Control`` objects and ``step`` are in ``kernels/state.py``). Floating base: q = [xyz, quat wxyz, joints],
   qd = [velocity of the root origin (world frame), angular velocity (body frame), joint rates]
   (MuJoCo's free-joint convention).
 * ``Control`` ``tau`` (N, nj) feed-forward torques [N·m] and ``target`` (N, nj) PD targets [rad].

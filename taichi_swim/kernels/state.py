@@ -1,0 +1,219 @@
+"""A batched ``State`` and ``Control`` in memory the user owns, and ``step`` from one state to the next.
+
+Both hold torch tensors (on the CPU for the CPU backend, on CUDA for CUDA) of the simulator's precision, leading
+env dimension N. Taichi kernels read and write that memory in place, so ``state.q`` is the simulated data
+itself and ``state.numpy()`` gives numpy views of it (no copy on the CPU)::
+
+    sim = Simulator(model, num_envs=64)
+    state, nxt, control = State.reference(sim), State.zeros(sim), Control.zeros(sim)
+    control.target[:] = ...                   # or control.numpy()["target"][:] = ...
+    step(sim, state, control, nxt, steps=10)  # nxt = state after 10 simulation steps (fast path)
+    state, nxt = nxt, state
+
+The simulator's time-slot fields are its scratch space for the steps in between: ``step`` loads the state into
+slot 0 and the control into the control fields (two launches), runs the fast kernels (three launches per
+simulation step) and writes slot ``steps`` with its body poses into the output (one launch). A water grid's
+surface stays in ``sim.fluid`` and advances with the steps. For gradients through steps use
+``taichi_swim.kernels.autodiff`` (torch tensors in, torch tensors out, with autograd).
+
+Units: q [m, quaternion wxyz, rad], qd [m/s (world), rad/s (root body frame), rad/s]; body poses and velocities
+in the world frame, velocities of the body-frame origin; forces [N] and torques [N·m] in the world frame,
+torques about the body-frame origin.
+"""
+
+from dataclasses import dataclass, fields
+
+import numpy as np
+import taichi as ti
+import torch
+
+from .. import runtime
+from .dynamics import Simulator
+from .spatial import mv
+
+
+def _torch_dtype():
+    return torch.float64 if runtime.ensure_init().precision == "float64" else torch.float32
+
+
+def _device() -> str:
+    return "cuda" if runtime.ensure_init().arch in ("cuda", "gpu") and torch.cuda.is_available() else "cpu"
+
+
+def _state_shapes(sim: Simulator) -> dict:
+    m, N = sim.model, sim.N
+    return {"q": (N, m.nq), "qd": (N, m.nv), "body_pos": (N, m.nb, 3), "body_rot": (N, m.nb, 3, 3),
+            "body_lin_vel": (N, m.nb, 3), "body_ang_vel": (N, m.nb, 3)}
+
+
+def _control_shapes(sim: Simulator) -> dict:
+    m, N = sim.model, sim.N
+    return {"tau": (N, max(m.nj, 1)), "target": (N, max(m.nj, 1)), "body_force": (N, m.nb, 3),
+            "body_torque": (N, m.nb, 3)}
+
+
+class _Arrays:
+    """Common part of State and Control: named torch tensors, numpy views, shape and dtype checks."""
+
+    def numpy(self) -> dict:
+        """Numpy views of the tensors (shared memory on the CPU: writing one changes the other)."""
+        return {f.name: getattr(self, f.name).numpy() for f in fields(self)}
+
+    def clone(self):
+        """A deep copy in new memory."""
+        return type(self)(**{f.name: getattr(self, f.name).clone() for f in fields(self)})
+
+    def check(self, sim: Simulator, shapes: dict) -> None:
+        """Raise a ValueError naming the first tensor whose type, shape, dtype, device or layout does not fit."""
+        dtype, kind = _torch_dtype(), type(self).__name__
+        for name, shape in shapes.items():
+            x = getattr(self, name)
+            if not isinstance(x, torch.Tensor):
+                raise ValueError(f"{kind}.{name} must be a torch.Tensor, got {type(x).__name__}")
+            if tuple(x.shape) != shape:
+                raise ValueError(f"{kind}.{name} has shape {tuple(x.shape)}, the simulator needs {shape}")
+            if x.dtype != dtype:
+                raise ValueError(f"{kind}.{name} is {x.dtype}, the simulator runs in {dtype}")
+            if x.device.type != _device():
+                raise ValueError(f"{kind}.{name} is on {x.device}, the simulator needs {_device()}")
+            if not x.is_contiguous():
+                raise ValueError(f"{kind}.{name} is not contiguous (kernels write it in place)")
+
+
+@dataclass(eq=False)
+class State(_Arrays):
+    """Batched articulated state of N envs (nq, nv, nb of the model)."""
+
+    q: torch.Tensor
+    """(N, nq) generalised coordinates: floating base [x, y, z, qw, qx, qy, qz], then joint angles"""
+    qd: torch.Tensor
+    """(N, nv) generalised velocities: root origin velocity (world), root angular velocity (body), joint rates"""
+    body_pos: torch.Tensor
+    """(N, nb, 3) world positions of the body frames [m], for q"""
+    body_rot: torch.Tensor
+    """(N, nb, 3, 3) world rotations of the body frames (body to world), for q"""
+    body_lin_vel: torch.Tensor
+    """(N, nb, 3) world velocity of each body-frame origin [m/s], for q and qd"""
+    body_ang_vel: torch.Tensor
+    """(N, nb, 3) world angular velocity of each body [rad/s], for q and qd"""
+
+    @classmethod
+    def zeros(cls, sim: Simulator) -> "State":
+        """All zeros (q too: not a valid pose until written; use ``reference`` or ``from_q``)."""
+        return cls(**{k: torch.zeros(s, dtype=_torch_dtype(), device=_device())
+                      for k, s in _state_shapes(sim).items()})
+
+    @classmethod
+    def from_q(cls, sim: Simulator, q, qd=None) -> "State":
+        """State of q (N, nq) and qd (N, nv) (default: at rest), with its body poses and velocities."""
+        state = cls.zeros(sim)
+        state.q[:] = torch.as_tensor(np.asarray(q), dtype=state.q.dtype)
+        if qd is not None:
+            state.qd[:] = torch.as_tensor(np.asarray(qd), dtype=state.qd.dtype)
+        update_bodies(sim, state)
+        return state
+
+    @classmethod
+    def reference(cls, sim: Simulator) -> "State":
+        """Every env in the model's reference pose (root at ``spec.root_pos``, joints 0), at rest."""
+        return cls.from_q(sim, np.tile(sim.default_q(), (sim.N, 1)))
+
+
+@dataclass(eq=False)
+class Control(_Arrays):
+    """Batched control of N envs (nj joints, nb bodies). Torques and targets are in joint order (the model's
+    DoFs after the floating base)."""
+
+    tau: torch.Tensor
+    """(N, nj) feed-forward joint torques [N·m] (torque control; added to the PD torque)"""
+    target: torch.Tensor
+    """(N, nj) PD position targets [rad] (position control)"""
+    body_force: torch.Tensor
+    """(N, nb, 3) external force on each body [N], world frame, applied at the body-frame origin"""
+    body_torque: torch.Tensor
+    """(N, nb, 3) external torque on each body [N·m], world frame"""
+
+    @classmethod
+    def zeros(cls, sim: Simulator) -> "Control":
+        return cls(**{k: torch.zeros(s, dtype=_torch_dtype(), device=_device())
+                      for k, s in _control_shapes(sim).items()})
+
+
+@ti.kernel
+def _load_state(sim: ti.template(), q: ti.types.ndarray(), qd: ti.types.ndarray()):
+    """q and qd into slot 0."""
+    ti.loop_config(serialize=sim.serial)
+    for e in range(sim.N):
+        for k in range(q.shape[1]):
+            sim.q[0, e, k] = q[e, k]
+        for k in range(qd.shape[1]):
+            sim.qd[0, e, k] = qd[e, k]
+
+
+@ti.kernel
+def _load_control(sim: ti.template(), tau: ti.types.ndarray(), target: ti.types.ndarray(),
+                  force: ti.types.ndarray(), torque: ti.types.ndarray()):
+    """Control into the simulator's control fields."""
+    ti.loop_config(serialize=sim.serial)
+    for e in range(sim.N):
+        for k in range(tau.shape[1]):
+            sim.tau[e, k] = tau[e, k]
+            sim.target[e, k] = target[e, k]
+        for b in range(force.shape[1]):
+            sim.user_f[e, b] = ti.Vector([force[e, b, 0], force[e, b, 1], force[e, b, 2]])
+            sim.user_t[e, b] = ti.Vector([torque[e, b, 0], torque[e, b, 1], torque[e, b, 2]])
+
+
+@ti.kernel
+def _store(sim: ti.template(), t: ti.i32, q: ti.types.ndarray(), qd: ti.types.ndarray(),
+           pos: ti.types.ndarray(), rot: ti.types.ndarray(), lin: ti.types.ndarray(), ang: ti.types.ndarray()):
+    """Slot t and its body kinematics (computed here) into the output arrays."""
+    ti.loop_config(serialize=sim.serial)
+    for e in range(sim.N):
+        sim._kin_root(t, e)
+        for b in range(1, sim.model.nb):
+            sim._kin_body(t, e, b)
+        for k in range(q.shape[1]):
+            q[e, k] = sim.q[t, e, k]
+        for k in range(qd.shape[1]):
+            qd[e, k] = sim.qd[t, e, k]
+        for b in range(sim.model.nb):
+            R = sim.Rw[e, b]
+            v = mv(R, sim.v[e, b])
+            w = mv(R, sim.w[e, b])
+            for i in ti.static(range(3)):
+                pos[e, b, i] = sim.pw[e, b][i]
+                lin[e, b, i] = v[i]
+                ang[e, b, i] = w[i]
+                for j in ti.static(range(3)):
+                    rot[e, b, i, j] = R[i, j]
+
+
+def update_bodies(sim: Simulator, state: State) -> None:
+    """Recompute ``state``'s body poses and velocities from its q and qd (after editing them by hand)."""
+    state.check(sim, _state_shapes(sim))
+    _load_state(sim, state.q, state.qd)
+    _store(sim, 0, state.q, state.qd, state.body_pos, state.body_rot, state.body_lin_vel, state.body_ang_vel)
+
+
+def step(sim: Simulator, state: State, control: Control, out: State, steps: int = 1) -> State:
+    """Advance every env ``steps`` simulation steps (fast path, not differentiable) from ``state`` under
+    ``control`` (held over the steps) and write the result into ``out`` (may be ``state`` itself); returns ``out``.
+
+    Raises ValueError for tensors of the wrong shape, dtype or device, a non-finite control, or more steps than
+    the simulator's time slots (``sim.T - 1``). Envs whose new state is non-finite or absurdly fast are listed by
+    ``sim.blown_up(steps)`` right after the call (the caller resets them).
+    """
+    if not (isinstance(steps, (int, np.integer)) and 1 <= steps <= sim.T - 1):
+        raise ValueError(f"steps must be an integer in 1..{sim.T - 1} (the simulator's time slots), got {steps!r}")
+    state.check(sim, _state_shapes(sim))
+    out.check(sim, _state_shapes(sim))
+    control.check(sim, _control_shapes(sim))
+    for f in fields(control):
+        if not bool(torch.isfinite(getattr(control, f.name)).all()):
+            raise ValueError(f"Control.{f.name} contains NaN or inf")
+    _load_state(sim, state.q, state.qd)
+    _load_control(sim, control.tau, control.target, control.body_force, control.body_torque)
+    sim.steps(0, int(steps))
+    _store(sim, int(steps), out.q, out.qd, out.body_pos, out.body_rot, out.body_lin_vel, out.body_ang_vel)
+    return out
