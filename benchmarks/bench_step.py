@@ -80,10 +80,12 @@ def worker(envs, threads: int, control_steps: int, seconds: float, barrier: bool
     ``barrier``: one of several concurrent processes (``run_processes``): only our throughput, each timing
     window started by the parent's "go" line on stdin after every process has said it is ready."""
     import taichi as ti
+    import torch
 
     import taichi_swim
     from taichi_swim.kernels.articulation import Model, SimParams
     from taichi_swim.kernels.dynamics import Simulator
+    from taichi_swim.kernels.state import Control, State, step
     from taichi_swim.urdf import humanoid_spec
 
     os.environ.setdefault("TAICHI_SWIM_LOG", "error")   # the f64 -> f32 host copies warn on every compile
@@ -134,6 +136,9 @@ def worker(envs, threads: int, control_steps: int, seconds: float, barrier: bool
             continue
         calls = max(20, min(2000, 200000 // n))
         field = ti.field(ti.f32, n)
+        state, control = State.from_q(sim, q0, qd0), Control.zeros(sim)
+        control.target[:] = torch.from_numpy(bank[0].astype(np.float32))
+        control_calls = max(5, calls // (3 * SKIP))
         out[n] = {
             "steps_per_s": env_steps / elapsed, "cpu_us": 1e6 * cpu / env_steps,
             "compile_s": compile_s,
@@ -143,6 +148,8 @@ def worker(envs, threads: int, control_steps: int, seconds: float, barrier: bool
                           sim._fast_accelerations_integrate)],
             "set_control_us": per_call_us(lambda: sim.set_control(target=bank[0]), calls),
             "copy_slot_us": per_call_us(lambda: sim.copy_slot(SKIP, 0), calls),
+            "slot_control_step_us": per_call_us(lambda: control_step(bank[0]), control_calls),
+            "state_control_step_us": per_call_us(lambda: step(sim, state, control, state, SKIP), control_calls),
             "final_z": float(np.mean(z)), "blown_up": blown,
             "mujoco": mujoco_batch(mj_model, bank, threads, seconds),
         }
@@ -322,6 +329,15 @@ def report(ours: dict, mj_single, mj_batch: dict, envs, threads, args, load, pro
             print(f"{k:>2} {n:>5} | {r['empty_launch_us']:7.1f} {r['stage_us'][0]:10.1f} {r['stage_us'][1]:9.1f} "
                   f"{r['stage_us'][2]:9.1f} {step:8.1f} {(step - 3 * r['empty_launch_us']) / n:10.2f} | "
                   f"{r['set_control_us']:8.1f} {r['copy_slot_us']:6.1f}")
+
+    print("\none control step (10 simulation steps), us per call: through the time-slot API (set_control, steps, "
+          "copy_slot) and through State / Control (kernels/state.py: the kernels read and write the user's tensors, "
+          "body poses included)")
+    for k in threads:
+        print(f"  {k}T: " + "; ".join(f"N={n} {ours[k][n]['slot_control_step_us']:.0f} / "
+                                      f"{ours[k][n]['state_control_step_us']:.0f} "
+                                      f"({ours[k][n]['state_control_step_us'] / ours[k][n]['slot_control_step_us']:.2f}x)"
+                                      for n in envs))
 
     lo, hi, top = envs[0], envs[-1], threads[-1]
     small, large = ours[top][lo], ours[top][hi]

@@ -2,8 +2,8 @@
 
 Three compiled configurations (compiling Taichi's adjoint kernels is the expensive part, ~1-3 min each): the
 floating box with a two-link arm alone for one simulation step; the same with floor contact and grid water,
-driven through ``control_step``; and the 23-DoF humanoid task env through ``diff_step`` (its reward, head height
-and forward displacement). Known kinks (limit activation, contact onset, the submerged-fraction clamps) are
+and in flat water, driven through ``control_step``. The 23-DoF humanoid task env is in
+``test_gradients_humanoid.py`` (a file of its own so that a parallel run compiles it beside these). Known kinks (limit activation, contact onset, the submerged-fraction clamps) are
 avoided by the chosen states: the body stays in contact or out of it for the whole horizon, away from joint
 limits and fully submerged.
 """
@@ -16,6 +16,7 @@ from taichi_swim.kernels.articulation import SimParams
 from taichi_swim.kernels.autodiff import DiffStepper, control_step
 from taichi_swim.kernels.water import WaterConfig
 
+from gradcheck import check_directional
 from models import chain_spec
 
 N = 2
@@ -107,31 +108,6 @@ def rollout_loss(stepper, state, targets, mass_scale, max_torque, weights, drag=
         loss = loss + pw[:, 2, 2].sum() + Rw[:, 1, 0, 2].sum()          # link height, link tilt
     loss = loss + (state[0][:, 0] - start_x).sum()                       # forward displacement
     return loss + sum((w * s).sum() for w, s in zip(weights, state))
-
-
-def central_difference(f, xs, i, d, eps):
-    """Richardson-extrapolated central difference of scalar f along d in input i: error O(eps^4).
-
-    Plain central differences over long contact rollouts are curvature-limited (error ~1e10·eps² there), which
-    would hide a correct gradient behind a loose tolerance."""
-    def diff(h):
-        with torch.no_grad():
-            plus = [y.detach() + (h * d if j == i else 0) for j, y in enumerate(xs)]
-            minus = [y.detach() - (h * d if j == i else 0) for j, y in enumerate(xs)]
-            return (f(*plus) - f(*minus)).item() / (2 * h)
-    return (4.0 * diff(eps / 2) - diff(eps)) / 3.0
-
-
-def check_directional(f, inputs, names, rng, eps=1e-6, tol=1e-4):
-    """Compare autodiff and finite differences of scalar f(*inputs) along a random direction per input."""
-    xs = [x.detach().clone().requires_grad_(True) for x in inputs]
-    f(*xs).backward()
-    for i, (x, name) in enumerate(zip(xs, names)):
-        d = torch.tensor(rng.normal(size=x.shape))
-        fd = central_difference(f, xs, i, d, eps)
-        ad = (x.grad * d).sum().item()
-        print(f"{name}: autodiff {ad:.8e} finite difference {fd:.8e}")
-        assert abs(ad - fd) <= tol * max(abs(fd), 1e-8), name
 
 
 def test_one_simulation_step_of_the_body_alone():
@@ -265,36 +241,3 @@ def test_gradient_norms_stay_finite_over_64_steps(stepper):
     norms = targets.grad.norm(dim=(1, 2))
     print("gradient norm of the action at step t (t = 0, 16, 32, 48, 63):", norms[[0, 16, 32, 48, 63]].tolist())
     assert torch.isfinite(targets.grad).all()
-
-
-HEAD_COLUMN = 23 + 23 + 1 + 6 + 3 + 3     # observation entry: head height above the surface x 2 (env docstring)
-
-
-@pytest.fixture(scope="module")
-def humanoid_env():
-    from taichi_swim.envs.swim import SwimVectorEnv
-    env = SwimVectorEnv(N, reset_noise_q=0.05, reset_noise_qd=0.3)   # the humanoid in grid water (default task)
-    yield env
-    env.close()
-
-
-@pytest.mark.parametrize("loss_name", ["total_reward", "head_depth", "forward_displacement"])
-def test_humanoid_env_rollout_losses(humanoid_env, loss_name):
-    """Three control steps of the 23-DoF humanoid through env.diff_step (PD control, water grid, the task's
-    reward): the gradient of each loss w.r.t. the action sequence matches finite differences."""
-    env = humanoid_env
-    rng = np.random.default_rng(4)
-    actions = torch.tensor(rng.uniform(-1, 1, (3, N, env.single_action_space.shape[0])))
-
-    def loss(actions):
-        env.diff_reset(seed=7)
-        start_x = env._dstate[0][:, 0]
-        total_reward, head_depth = 0.0, 0.0
-        for a in actions:
-            obs, reward, _, _, _ = env.diff_step(a, dtype=torch.float64)
-            total_reward = total_reward + reward.sum()
-            head_depth = head_depth - obs[:, HEAD_COLUMN].sum() / 2.0
-        losses = {"total_reward": total_reward, "head_depth": head_depth,
-                  "forward_displacement": (env._dstate[0][:, 0] - start_x).sum()}
-        return losses[loss_name]
-    check_directional(loss, [actions], [loss_name], rng)

@@ -11,7 +11,7 @@ itself and ``state.numpy()`` gives numpy views of it (no copy on the CPU)::
     state, nxt = nxt, state
 
 The simulator's time-slot fields are its scratch space for the steps in between: ``step`` loads the state into
-slot 0 and the control into the control fields (two launches), runs the fast kernels (three launches per
+slot 0 and the control into the control fields (one launch), runs the fast kernels (three launches per
 simulation step) and writes slot ``steps`` with its body poses into the output (one launch). A water grid's
 surface stays in ``sim.fluid`` and advances with the steps. For gradients through steps use
 ``taichi_swim.kernels.autodiff`` (torch tensors in, torch tensors out, with autograd).
@@ -140,22 +140,15 @@ class Control(_Arrays):
 
 
 @ti.kernel
-def _load_state(sim: ti.template(), q: ti.types.ndarray(), qd: ti.types.ndarray()):
-    """q and qd into slot 0."""
+def _load(sim: ti.template(), q: ti.types.ndarray(), qd: ti.types.ndarray(), tau: ti.types.ndarray(),
+          target: ti.types.ndarray(), force: ti.types.ndarray(), torque: ti.types.ndarray()):
+    """State into slot 0, control into the control fields."""
     ti.loop_config(serialize=sim.serial)
     for e in range(sim.N):
         for k in range(q.shape[1]):
             sim.q[0, e, k] = q[e, k]
         for k in range(qd.shape[1]):
             sim.qd[0, e, k] = qd[e, k]
-
-
-@ti.kernel
-def _load_control(sim: ti.template(), tau: ti.types.ndarray(), target: ti.types.ndarray(),
-                  force: ti.types.ndarray(), torque: ti.types.ndarray()):
-    """Control into the simulator's control fields."""
-    ti.loop_config(serialize=sim.serial)
-    for e in range(sim.N):
         for k in range(tau.shape[1]):
             sim.tau[e, k] = tau[e, k]
             sim.target[e, k] = target[e, k]
@@ -165,18 +158,26 @@ def _load_control(sim: ti.template(), tau: ti.types.ndarray(), target: ti.types.
 
 
 @ti.kernel
-def _store(sim: ti.template(), t: ti.i32, q: ti.types.ndarray(), qd: ti.types.ndarray(),
-           pos: ti.types.ndarray(), rot: ti.types.ndarray(), lin: ti.types.ndarray(), ang: ti.types.ndarray()):
-    """Slot t and its body kinematics (computed here) into the output arrays."""
+def _bodies(sim: ti.template(), t: ti.i32, from_arrays: ti.template(), q: ti.types.ndarray(),
+            qd: ti.types.ndarray(), pos: ti.types.ndarray(), rot: ti.types.ndarray(), lin: ti.types.ndarray(),
+            ang: ti.types.ndarray()):
+    """Body kinematics of slot t into the output arrays, and slot t's q, qd into ``q``, ``qd``
+    (``from_arrays``: the other way round, ``q``, ``qd`` into slot t first)."""
     ti.loop_config(serialize=sim.serial)
     for e in range(sim.N):
+        for k in range(q.shape[1]):
+            if ti.static(from_arrays):
+                sim.q[t, e, k] = q[e, k]
+            else:
+                q[e, k] = sim.q[t, e, k]
+        for k in range(qd.shape[1]):
+            if ti.static(from_arrays):
+                sim.qd[t, e, k] = qd[e, k]
+            else:
+                qd[e, k] = sim.qd[t, e, k]
         sim._kin_root(t, e)
         for b in range(1, sim.model.nb):
             sim._kin_body(t, e, b)
-        for k in range(q.shape[1]):
-            q[e, k] = sim.q[t, e, k]
-        for k in range(qd.shape[1]):
-            qd[e, k] = sim.qd[t, e, k]
         for b in range(sim.model.nb):
             R = sim.Rw[e, b]
             v = mv(R, sim.v[e, b])
@@ -192,8 +193,8 @@ def _store(sim: ti.template(), t: ti.i32, q: ti.types.ndarray(), qd: ti.types.nd
 def update_bodies(sim: Simulator, state: State) -> None:
     """Recompute ``state``'s body poses and velocities from its q and qd (after editing them by hand)."""
     state.check(sim, _state_shapes(sim))
-    _load_state(sim, state.q, state.qd)
-    _store(sim, 0, state.q, state.qd, state.body_pos, state.body_rot, state.body_lin_vel, state.body_ang_vel)
+    _bodies(sim, 0, True, state.q, state.qd, state.body_pos, state.body_rot, state.body_lin_vel,
+            state.body_ang_vel)
 
 
 def step(sim: Simulator, state: State, control: Control, out: State, steps: int = 1) -> State:
@@ -209,11 +210,13 @@ def step(sim: Simulator, state: State, control: Control, out: State, steps: int 
     state.check(sim, _state_shapes(sim))
     out.check(sim, _state_shapes(sim))
     control.check(sim, _control_shapes(sim))
-    for f in fields(control):
-        if not bool(torch.isfinite(getattr(control, f.name)).all()):
-            raise ValueError(f"Control.{f.name} contains NaN or inf")
-    _load_state(sim, state.q, state.qd)
-    _load_control(sim, control.tau, control.target, control.body_force, control.body_torque)
+    total = sum(getattr(control, f.name).sum() for f in fields(control))    # NaN or inf in any entry shows
+    if not np.isfinite(float(total)):
+        bad = next((f.name for f in fields(control) if not bool(torch.isfinite(getattr(control, f.name)).all())),
+                   None)
+        raise ValueError(f"Control.{bad} contains NaN or inf" if bad else "Control's entries are too large: "
+                         "their sum overflows")
+    _load(sim, state.q, state.qd, control.tau, control.target, control.body_force, control.body_torque)
     sim.steps(0, int(steps))
-    _store(sim, int(steps), out.q, out.qd, out.body_pos, out.body_rot, out.body_lin_vel, out.body_ang_vel)
+    _bodies(sim, int(steps), False, out.q, out.qd, out.body_pos, out.body_rot, out.body_lin_vel, out.body_ang_vel)
     return out
