@@ -63,10 +63,20 @@ class _Arrays:
         """A deep copy in new memory."""
         return type(self)(**{f.name: getattr(self, f.name).clone() for f in fields(self)})
 
-    def check(self, sim: Simulator, shapes: dict) -> None:
+    @staticmethod
+    def shapes(sim: Simulator) -> dict:
+        """{tensor name: shape} for ``sim``."""
+        raise NotImplementedError
+
+    @classmethod
+    def zeros(cls, sim: Simulator):
+        """All zeros, for ``sim`` (a State's q too: not a valid pose until written; see ``State.reference``)."""
+        return cls(**{k: torch.zeros(s, dtype=_torch_dtype(), device=_device()) for k, s in cls.shapes(sim).items()})
+
+    def check(self, sim: Simulator) -> None:
         """Raise a ValueError naming the first tensor whose type, shape, dtype, device or layout does not fit."""
         dtype, kind = _torch_dtype(), type(self).__name__
-        for name, shape in shapes.items():
+        for name, shape in self.shapes(sim).items():
             x = getattr(self, name)
             if not isinstance(x, torch.Tensor):
                 raise ValueError(f"{kind}.{name} must be a torch.Tensor, got {type(x).__name__}")
@@ -97,11 +107,7 @@ class State(_Arrays):
     body_ang_vel: torch.Tensor
     """(N, nb, 3) world angular velocity of each body [rad/s], for q and qd"""
 
-    @classmethod
-    def zeros(cls, sim: Simulator) -> "State":
-        """All zeros (q too: not a valid pose until written; use ``reference`` or ``from_q``)."""
-        return cls(**{k: torch.zeros(s, dtype=_torch_dtype(), device=_device())
-                      for k, s in _state_shapes(sim).items()})
+    shapes = staticmethod(_state_shapes)
 
     @classmethod
     def from_q(cls, sim: Simulator, q, qd=None) -> "State":
@@ -133,10 +139,7 @@ class Control(_Arrays):
     body_torque: torch.Tensor
     """(N, nb, 3) external torque on each body [N·m], world frame"""
 
-    @classmethod
-    def zeros(cls, sim: Simulator) -> "Control":
-        return cls(**{k: torch.zeros(s, dtype=_torch_dtype(), device=_device())
-                      for k, s in _control_shapes(sim).items()})
+    shapes = staticmethod(_control_shapes)
 
 
 @ti.kernel
@@ -192,7 +195,7 @@ def _bodies(sim: ti.template(), t: ti.i32, from_arrays: ti.template(), q: ti.typ
 
 def update_bodies(sim: Simulator, state: State) -> None:
     """Recompute ``state``'s body poses and velocities from its q and qd (after editing them by hand)."""
-    state.check(sim, _state_shapes(sim))
+    state.check(sim)
     _bodies(sim, 0, True, state.q, state.qd, state.body_pos, state.body_rot, state.body_lin_vel,
             state.body_ang_vel)
 
@@ -207,9 +210,9 @@ def step(sim: Simulator, state: State, control: Control, out: State, steps: int 
     """
     if not (isinstance(steps, (int, np.integer)) and 1 <= steps <= sim.T - 1):
         raise ValueError(f"steps must be an integer in 1..{sim.T - 1} (the simulator's time slots), got {steps!r}")
-    state.check(sim, _state_shapes(sim))
-    out.check(sim, _state_shapes(sim))
-    control.check(sim, _control_shapes(sim))
+    state.check(sim)
+    out.check(sim)
+    control.check(sim)
     total = sum(getattr(control, f.name).sum() for f in fields(control))    # NaN or inf in any entry shows
     if not np.isfinite(float(total)):
         bad = next((f.name for f in fields(control) if not bool(torch.isfinite(getattr(control, f.name)).all())),
