@@ -13,6 +13,11 @@ import numpy as np
 import taichi as ti
 
 PRECISIONS = {"float32": ti.f32, "float64": ti.f64}
+# Taichi's offline cache deletes a quarter of its files (least recently used) whenever it outgrows its limit,
+# 100 MB by default. This project's kernels filled that (3519 files, 97 MB on the development machine after the
+# tests, training and benchmarks), and then the humanoid's adjoint kernels compiled again: 195 s instead of 16 s
+# from the cache for the first differentiable step.
+OFFLINE_CACHE_MAX_BYTES = 1 << 30      # 1 GiB (Taichi stores the limit as a C int)
 ARCHS = {"cpu": ti.cpu, "cuda": ti.cuda, "vulkan": ti.vulkan, "metal": ti.metal, "gpu": ti.gpu}
 
 
@@ -51,7 +56,8 @@ def init(arch: str = "cpu", precision: str = "float32", num_threads: int | None 
     if _current is not None:
         ti.reset()
     kwargs = dict(arch=ARCHS[arch], default_fp=PRECISIONS[precision], default_ip=ti.i32,
-                  offline_cache=True, ad_stack_size=ad_stack_size, debug=debug,
+                  offline_cache=True, offline_cache_max_size_of_files=OFFLINE_CACHE_MAX_BYTES,
+                  ad_stack_size=ad_stack_size, debug=debug,
                   log_level=os.environ.get("TAICHI_SWIM_LOG", "warn"))
     if num_threads is not None:
         kwargs["cpu_max_num_threads"] = num_threads
