@@ -13,7 +13,8 @@ from ..mjcf import mat_to_quat
 from ..model_spec import REVOLUTE
 from .articulation import Model
 from .spatial import (axis_angle, cross_force, cross_motion, force_to_parent, inertia_mul, inertia_to_parent, mm,
-                      motion_to_child, mtv, mv, quat_to_mat, rigid_inertia, sigmoid, softplus, solve_spd6)
+                      motion_to_child, mtv, mv, project_joint, quat_to_mat, rigid_inertia, rigid_momentum, sigmoid,
+                      softplus, solve_spd6, sym)
 
 # Corners farther than this many contact widths above the floor are skipped: the softplus force there is
 # ~exp(-30) of the width times the stiffness (1e-12 N), so skipping is continuous to round-off. (At 10 widths
@@ -70,6 +71,7 @@ class Simulator:
         self.qdd = ti.field(real, (N, model.nv), needs_grad=g)
         self.corner_near = ti.field(ti.i32, (N, max(model.ng, 1) * 8))   # contact flags of the current step
         self.pair_touch = ti.field(ti.i32, (N, max(model.num_pairs, 1)))
+        self.sphere_c = ti.Vector.field(3, real, (N, max(model.num_spheres, 1)))   # world sphere centres
         self.bad = ti.field(ti.i32, N)
         self.diag = ti.field(real, (N, 12))   # kinetic, potential, momentum (3), angular momentum (3), COM (3), mass
         self.refresh_every = 1 if fluid is None else int(fluid.refresh_every)
@@ -199,25 +201,41 @@ class Simulator:
 
     @ti.func
     def _mark_contacts_env(self, e):
-        """Flag the corners near the floor and the touching sphere pairs of env e (from its kinematics)."""
+        """Flag the corners near the floor and the touching sphere pairs of env e (from its kinematics).
+
+        The same tests as ``_corner`` and ``_pair`` (penetration > -cutoff, > 0), computed with fewer operations:
+        a corner's height is its box centre's plus the signed half extents along the box axes' z components, and
+        a pair touches when the squared distance of its (once per sphere computed) centres is below the squared
+        radius sum."""
         m = self.model
         if ti.static(m.params.floor):
             cutoff = CONTACT_CUTOFF_WIDTHS * m.params.contact_width
             for g in range(m.ng):
                 b = m.geom_body[g]
-                centre = self.pw[e, b] + mv(self.Rw[e, b], m.geom_pos[g])
+                R = self.Rw[e, b]
+                centre = self.pw[e, b] + mv(R, m.geom_pos[g])
                 low = centre[2] - m.geom_half[g].norm() < m.params.floor_height + cutoff   # any corner may be near
                 if low:
+                    G, half = m.geom_rot[g], m.geom_half[g]
+                    # z components of the box's half axes in the world
+                    hz = ti.Vector([(R[2, 0] * G[0, k] + R[2, 1] * G[1, k] + R[2, 2] * G[2, k]) * half[k]
+                                    for k in ti.static(range(3))])
                     for k in range(8):
-                        _body, _corner, pen = self._corner(e, g, k)
+                        sign = ti.Vector([float(k & 1), float((k >> 1) & 1), float((k >> 2) & 1)]) * 2.0 - 1.0
+                        pen = m.params.floor_height - (centre[2] + sign.dot(hz))
                         self.corner_near[e, g * 8 + k] = ti.cast(pen > -cutoff, ti.i32)
                 else:
                     for k in range(8):
                         self.corner_near[e, g * 8 + k] = 0
         if ti.static(m.has_pairs):
+            for i in range(m.num_spheres):
+                b = m.sphere_body[i]
+                self.sphere_c[e, i] = self.pw[e, b] + mv(self.Rw[e, b], m.sphere_pos[i])
             for k in range(m.num_pairs):
-                _a, _b, _ca, _cb, _dist, pen = self._pair(e, k)
-                self.pair_touch[e, k] = ti.cast(pen > 0, ti.i32)
+                i, j = m.pair[k][0], m.pair[k][1]
+                rr = m.sphere_radius[i] + m.sphere_radius[j]
+                self.pair_touch[e, k] = ti.cast((self.sphere_c[e, j] - self.sphere_c[e, i]).norm_sqr() + 1e-12
+                                                < rr * rr, ti.i32)
 
     @ti.func
     def _fluid_geom(self, t, e, g):
@@ -297,12 +315,13 @@ class Simulator:
         m = self.model
         s = m.mass_scale[None]
         mass = m.mass[b] * s
-        A, B, C = rigid_inertia(mass, m.com[b], m.inertia[b] * s)
+        com = m.com[b]
+        A, B, C = rigid_inertia(mass, com, m.inertia[b] * s)
         self.IA[e, b] = A
         self.IB[e, b] = B
         self.IC[e, b] = C
         w, v = self.w[e, b], self.v[e, b]
-        hn, hf = inertia_mul(A, B, C, w, v)
+        hn, hf = rigid_momentum(mass, com, A, w, v)
         pn, pf = cross_force(w, v, hn, hf)
         R = self.Rw[e, b]
         com_w = mv(R, m.com[b])
@@ -321,20 +340,24 @@ class Simulator:
         inertia and bias force to its parent. Reads only body b's entries, writes only its parent's (and its own
         U, D, u), so one kernel can run a whole tree level and stay differentiable."""
         sw, sv = self._joint_subspace(b)
-        A, B, C = self.IA[e, b], self.IB[e, b], self.IC[e, b]
+        A, B, C = sym(self.IA[e, b]), self.IB[e, b], sym(self.IC[e, b])
         Uw, Uv = inertia_mul(A, B, C, sw, sv)
         D = sw.dot(Uw) + sv.dot(Uv) + self.arm[e, b]
-        u = self.tauj[e, b] - sw.dot(self.pn[e, b]) - sv.dot(self.pf[e, b])
+        pn, pf = self.pn[e, b], self.pf[e, b]
+        u = self.tauj[e, b] - sw.dot(pn) - sv.dot(pf)
         self.Uw[e, b] = Uw
         self.Uv[e, b] = Uv
         self.D[e, b] = D
         self.u[e, b] = u
-        Aa = A - Uw.outer_product(Uw) / D
-        Ba = B - Uw.outer_product(Uv) / D
-        Ca = C - Uv.outer_product(Uv) / D
-        bn, bf = inertia_mul(Aa, Ba, Ca, self.cw[e, b], self.cv[e, b])
-        jn = self.pn[e, b] + bn + Uw * (u / D)
-        jf = self.pf[e, b] + bf + Uv * (u / D)
+        inv_d = 1.0 / D
+        Kw, Kv = Uw * inv_d, Uv * inv_d
+        Aa, Ba, Ca = project_joint(A, B, C, Kw, Kv, Uw, Uv)
+        # I^a c + U u / D with I^a = I - U U^T / D: I c + K (u - U . c)
+        cw, cv = self.cw[e, b], self.cv[e, b]
+        hn, hf = inertia_mul(A, B, C, cw, cv)
+        g = u - Uw.dot(cw) - Uv.dot(cv)
+        jn = pn + hn + Kw * g
+        jf = pf + hf + Kv * g
         E, r = self.E[e, b], self.r[e, b]
         Ap, Bp, Cp = inertia_to_parent(E, r, Aa, Ba, Ca)
         n_p, f_p = force_to_parent(E, r, jn, jf)
@@ -451,17 +474,24 @@ class Simulator:
             for i in range(m.nb - 1):
                 self._aba_body(e, m.nb - 1 - i)
 
+    @ti.func
+    def _accelerations_integrate_env(self, t, e):
+        """One env's accelerations (root to leaves), then its slot t+1 of the state, serially in the calling
+        thread (fast path and its recompute)."""
+        m = self.model
+        self._aba_root_acc(e)
+        for b in range(1, m.nb):
+            self._aba_acc_body(e, b)
+        for k in range(m.nj):
+            self._integrate_dof(t, e, k)
+        self._integrate_root(t, e)
+
     @ti.kernel
     def _fast_accelerations_integrate(self, t: ti.i32):
         m = self.model
         ti.loop_config(serialize=self.serial)
         for e in range(self.N):
-            self._aba_root_acc(e)
-            for b in range(1, m.nb):
-                self._aba_acc_body(e, b)
-            for k in range(m.nj):
-                self._integrate_dof(t, e, k)
-            self._integrate_root(t, e)
+            self._accelerations_integrate_env(t, e)
             if ti.static(self.has_grid):
                 self.fluid.step_env(t, e, m.params.dt)
 
@@ -483,15 +513,9 @@ class Simulator:
     def _recompute_accelerations(self, t: ti.i32):
         """``_fast_accelerations_integrate`` for a reverse pass: accelerations and the integrated body state,
         without the water step (the adjoints need no water values after slot t, and slot t+1 is in place)."""
-        m = self.model
         ti.loop_config(serialize=self.serial)
         for e in range(self.N):
-            self._aba_root_acc(e)
-            for b in range(1, m.nb):
-                self._aba_acc_body(e, b)
-            for k in range(m.nj):
-                self._integrate_dof(t, e, k)
-            self._integrate_root(t, e)
+            self._accelerations_integrate_env(t, e)
 
     @ti.kernel
     def _fast_kinematics(self, t: ti.i32):

@@ -56,17 +56,62 @@ def force_to_parent(E, r, n, f):
     return mtv(E, n) + r.cross(fp), fp
 
 
+# (i, j) -> the upper-triangle index pair of a symmetric 3x3 matrix's entry: entries (i, j) and (j, i) are built
+# from the same expression (merged by common-subexpression elimination), so symmetric results are computed once
+# and are exactly symmetric.
+_UP = tuple(tuple((min(i, j), max(i, j)) for j in range(3)) for i in range(3))
+# (i + 1) % 3 and (i + 2) % 3: the index pairs of the cross product's components.
+_N1 = (1, 2, 0)
+_N2 = (2, 0, 1)
+
+
+@ti.func
+def sym(S):
+    """The symmetric matrix of S's upper triangle (S's lower triangle is not read)."""
+    return ti.Matrix([[S[_UP[i][j]] for j in ti.static(range(3))] for i in ti.static(range(3))])
+
+
+@ti.func
+def congruence_sym(E, S):
+    """E^T S E of a symmetric S (upper triangle computed, mirrored)."""
+    T = mm(S, E)
+    return ti.Matrix([[E[0, _UP[i][j][0]] * T[0, _UP[i][j][1]] + E[1, _UP[i][j][0]] * T[1, _UP[i][j][1]]
+                       + E[2, _UP[i][j][0]] * T[2, _UP[i][j][1]] for j in ti.static(range(3))]
+                      for i in ti.static(range(3))])
+
+
 @ti.func
 def inertia_to_parent(E, r, A, B, C):
-    """X^T I X for a spatial inertia given in the child frame; returns the blocks in the parent frame."""
-    A1 = mm(mtm(E, A), E)
+    """X^T I X for a spatial inertia given in the child frame; returns the blocks in the parent frame.
+
+    A and C must be symmetric (only their upper triangles are read; Ap and Cp are built symmetric). With
+    A1 = E^T A E, B1 = E^T B E, C1 = E^T C E and rx = skew(r): Cp = C1, Bp = B1 + N with N = rx C1, and
+    Ap = A1 + M + M^T - N rx with M = rx B1^T (= A1 + rx B1^T - B1 rx - rx C1 rx), the cross products written
+    out: column j of rx X is r x X[:, j], row i of X rx is X[i, :] x r."""
+    A1 = congruence_sym(E, A)
     B1 = mm(mtm(E, B), E)
-    C1 = mm(mtm(E, C), E)
-    rx = skew(r)
-    rC = mm(rx, C1)
-    Ap = A1 + mm(rx, B1.transpose()) - mm(B1, rx) - mm(rC, rx)
-    Bp = B1 + rC
-    return Ap, Bp, C1
+    C1 = congruence_sym(E, C)
+    N = ti.Matrix([[r[_N1[i]] * C1[_N2[i], j] - r[_N2[i]] * C1[_N1[i], j] for j in ti.static(range(3))]
+                   for i in ti.static(range(3))])
+    M = ti.Matrix([[r[_N1[i]] * B1[j, _N2[i]] - r[_N2[i]] * B1[j, _N1[i]] for j in ti.static(range(3))]
+                   for i in ti.static(range(3))])
+    Ap = ti.Matrix([[A1[_UP[i][j]] + M[_UP[i][j]] + M[_UP[i][j][1], _UP[i][j][0]]
+                     - (N[_UP[i][j][0], _N1[_UP[i][j][1]]] * r[_N2[_UP[i][j][1]]]
+                        - N[_UP[i][j][0], _N2[_UP[i][j][1]]] * r[_N1[_UP[i][j][1]]])
+                     for j in ti.static(range(3))] for i in ti.static(range(3))])
+    return Ap, B1 + N, C1
+
+
+@ti.func
+def project_joint(A, B, C, Kw, Kv, Uw, Uv):
+    """The blocks of I - K U^T (K = U / D): a spatial inertia with the joint's direction projected out. A and C
+    symmetric (upper triangles read; the results built symmetric)."""
+    Aa = ti.Matrix([[A[_UP[i][j]] - Kw[_UP[i][j][0]] * Uw[_UP[i][j][1]] for j in ti.static(range(3))]
+                    for i in ti.static(range(3))])
+    Ba = ti.Matrix([[B[i, j] - Kw[i] * Uv[j] for j in ti.static(range(3))] for i in ti.static(range(3))])
+    Ca = ti.Matrix([[C[_UP[i][j]] - Kv[_UP[i][j][0]] * Uv[_UP[i][j][1]] for j in ti.static(range(3))]
+                    for i in ti.static(range(3))])
+    return Aa, Ba, Ca
 
 
 @ti.func
@@ -89,12 +134,22 @@ def cross_motion(w, v, a, b):
 
 @ti.func
 def rigid_inertia(mass, com, Ic):
-    """Spatial inertia blocks about the body origin of a rigid body (mass, COM, inertia about COM)."""
-    cx = skew(com)
-    A = Ic - mass * mm(cx, cx)
-    B = mass * cx
+    """Spatial inertia blocks about the body origin of a rigid body (mass, COM, inertia about COM; Ic symmetric,
+    its upper triangle read): A = Ic - mass skew(com)^2 = Ic + mass (|com|^2 1 - com com^T) (built symmetric),
+    B = mass skew(com), C = mass 1."""
+    cc = com.dot(com)
+    A = ti.Matrix([[Ic[_UP[i][j]] - mass * com[_UP[i][j][0]] * com[_UP[i][j][1]] + (mass * cc if i == j else 0.0)
+                    for j in ti.static(range(3))] for i in ti.static(range(3))])
+    B = mass * skew(com)
     C = mass * ti.Matrix.identity(float, 3)
     return A, B, C
+
+
+@ti.func
+def rigid_momentum(mass, com, A, w, v):
+    """I (w, v) of a rigid inertia from ``rigid_inertia`` (A its rotational block): (A w + mass com x v,
+    mass (v - com x w))."""
+    return mv(A, w) + mass * com.cross(v), mass * (v - com.cross(w))
 
 
 @ti.func
