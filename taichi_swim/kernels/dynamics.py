@@ -14,7 +14,7 @@ from ..model_spec import REVOLUTE
 from .articulation import Model
 from .spatial import (axis_angle, cross_force, cross_motion, force_to_parent, inertia_mul, inertia_to_parent, mm,
                       motion_to_child, mtv, mv, project_joint, quat_to_mat, rigid_inertia, rigid_momentum, sigmoid,
-                      softplus, solve_spd6, sym)
+                      softplus, solve_spd6, sym, tanh)
 
 # Corners farther than this many contact widths above the floor are skipped: the softplus force there is
 # ~exp(-30) of the width times the stiffness (1e-12 N), so skipping is continuous to round-off. (At 10 widths
@@ -285,12 +285,12 @@ class Simulator:
         tau = 0.0
         arm = m.damping[b] * dt
         tau -= m.damping[b] * rate
-        tau -= m.friction[b] * ti.tanh(rate / m.params.friction_velocity)
+        tau -= m.friction[b] * tanh(rate / m.params.friction_velocity)
         if ti.static(m.params.position_control):
             kp = m.params.kp_per_max_torque * tmax
             kd = m.params.kd_per_kp * kp
             raw = self.tau[e, j] + kp * (self.target[e, j] - predicted) - kd * rate
-            th = ti.tanh(raw / (tmax + 1e-9))
+            th = tanh(raw / (tmax + 1e-9))
             tau += tmax * th
             arm += (1.0 - th * th) * (kp * dt * dt + kd * dt)
         else:
