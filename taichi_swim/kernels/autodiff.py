@@ -6,8 +6,8 @@ A control step maps (state, control, parameters) to the next state through ``ste
 simulation steps and, with a water grid, its surface and velocities at the fluid-refresh steps, the only water
 slots the reverse pass reads (``DiffStepper.capture_window``: ~6 kB per env, ~19 kB more with the 32² grid; all
 the grid's slots would cost ~300 kB). Backward restores them and, step by step in reverse, recomputes the step's
-body intermediates and runs the adjoints of the differentiable kernels (one kernel per stage, one parallel loop
-per tree level).
+body intermediates and runs the adjoints of the differentiable kernels (one kernel per stage, one loop per tree
+level; up to ``dynamics.SERIAL_LEVEL_MAX_ENVS`` envs on the CPU these loops run on the calling thread).
 Chaining ``ControlStep`` over H steps is a differentiable rollout; torch's autograd takes care of the time axis
 across control steps.
 

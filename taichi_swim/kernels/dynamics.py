@@ -23,6 +23,14 @@ CONTACT_CUTOFF_WIDTHS = 30.0
 # Tree levels per launch of the articulated-inertia pass's kernel: its adjoint's compile time grows steeply with
 # the copies of the per-body code (all 9 levels of the humanoid in one kernel: > 10 min), 3 compile in ~1 min.
 ABA_LEVELS_PER_LAUNCH = 3
+# The differentiable path's body-stage loops (the root, one tree level, the ABA init, the contacts, the fluid
+# wrenches, the integration) run on the calling thread on the CPU up to this many envs: a parallel loop costs a
+# thread-pool hand-off (tens of µs, more on a loaded machine) and its adjoint accumulates into the gradients
+# with atomic compare-and-swap loops (contended for the shared parameters' gradients), which Taichi demotes to
+# plain adds in a serial loop. At 64 envs this took bench_grad.py's backward from ~3.3x to ~2.7x its forward.
+# Each tree level keeps its own loop (see ``k_kinematics``): serial or not, a loop's adjoint is wrong if it
+# reads what the same loop wrote.
+SERIAL_LEVEL_MAX_ENVS = 256
 
 
 @ti.data_oriented
@@ -45,6 +53,7 @@ class Simulator:
         self.fluid = fluid
         self.requires_grad = requires_grad
         self.serial = runtime.serial_loops()    # fast-path loops on the calling thread (see runtime.serial_loops)
+        self.serial_levels = runtime.ensure_init().arch == "cpu" and self.N <= SERIAL_LEVEL_MAX_ENVS
         real = runtime.real()
         N, nb, nj, T = self.N, model.nb, model.nj, self.T
         g = requires_grad
@@ -554,12 +563,15 @@ class Simulator:
     # ------------------------------------------------------------------ differentiable path kernels
     @ti.kernel
     def k_kinematics(self, t: ti.i32):
-        """Body poses and velocities of slot t: the root, then one parallel loop per tree level (unrolled; each
-        loop reads only what earlier loops wrote, and the adjoint kernel runs the loops' adjoints in reverse)."""
+        """Body poses and velocities of slot t: the root, then one loop per tree level (unrolled; each loop reads
+        only what earlier loops wrote, and the adjoint kernel runs the loops' adjoints in reverse). The loops run
+        on the calling thread when ``serial_levels`` (see ``SERIAL_LEVEL_MAX_ENVS``), in parallel otherwise."""
         m = self.model
+        ti.loop_config(serialize=self.serial_levels)
         for e in range(self.N):
             self._kin_root(t, e)
         for d in ti.static(range(1, m.num_levels)):
+            ti.loop_config(serialize=self.serial_levels)
             for e, i in ti.ndrange(self.N, ti.static(len(m.levels[d]))):
                 self._kin_body(t, e, m.level_body[d, i])
 
@@ -576,6 +588,7 @@ class Simulator:
         m = self.model
         corners = ti.static(m.ng * 8 if m.params.floor else 0)
         pairs = ti.static(m.num_pairs if m.has_pairs else 0)
+        ti.loop_config(serialize=self.serial_levels)
         for e, c in ti.ndrange(self.N, corners + pairs):
             if c < corners:
                 if ti.static(m.params.floor):
@@ -588,35 +601,42 @@ class Simulator:
 
     @ti.kernel
     def k_fluid(self, t: ti.i32):
+        ti.loop_config(serialize=self.serial_levels)
         for e, g in ti.ndrange(self.N, self.model.ng):
             self._fluid_geom(t, e, g)
 
     @ti.kernel
     def k_aba_init(self, t: ti.i32):
+        ti.loop_config(serialize=self.serial_levels)
         for e, b in ti.ndrange(self.N, self.model.nb):
             self._fluid_commit(t, e, b)
             self._aba_init(t, e, b)
 
     @ti.kernel
     def k_aba_levels(self, level: ti.i32, counts: ti.types.vector(ABA_LEVELS_PER_LAUNCH, ti.i32)):
-        """Leaves-to-root pass over tree levels level, level-1, ... (one parallel loop each; counts[k] bodies of
-        level level-k, 0 past the root)."""
+        """Leaves-to-root pass over tree levels level, level-1, ... (one loop each, serial when ``serial_levels``;
+        counts[k] bodies of level level-k, 0 past the root)."""
         for k in ti.static(range(ABA_LEVELS_PER_LAUNCH)):
+            ti.loop_config(serialize=self.serial_levels)
             for e, i in ti.ndrange(self.N, counts[k]):
                 self._aba_body(e, self.model.level_body[level - k, i])
 
     @ti.kernel
     def k_accelerations_integrate(self, t: ti.i32):
-        """The root's acceleration, then the bodies', one parallel loop per tree level (unrolled, as in
-        ``k_kinematics``), then slot t+1 of the state."""
+        """The root's acceleration, then the bodies', one loop per tree level (unrolled, as in ``k_kinematics``),
+        then slot t+1 of the state."""
         m = self.model
+        ti.loop_config(serialize=self.serial_levels)
         for e in range(self.N):
             self._aba_root_acc(e)
         for d in ti.static(range(1, m.num_levels)):
+            ti.loop_config(serialize=self.serial_levels)
             for e, i in ti.ndrange(self.N, ti.static(len(m.levels[d]))):
                 self._aba_acc_body(e, m.level_body[d, i])
+        ti.loop_config(serialize=self.serial_levels)
         for e, k in ti.ndrange(self.N, m.nj):
             self._integrate_dof(t, e, k)
+        ti.loop_config(serialize=self.serial_levels)
         for e in range(self.N):
             self._integrate_root(t, e)
 
