@@ -181,7 +181,7 @@ def main():
     print(f"\nwhat the backward does per control step: restore the 10-step window's body states saved by the "
           f"forward (with a water grid also its water at the fluid-refresh steps), then per simulation step "
           f"recompute its intermediates (3 fast kernels) and run the adjoints of its differentiable launches (one "
-          f"kernel per stage, one parallel loop per tree level). Empty kernel launch here: {launch_us:.0f} us.")
+          f"kernel per stage, one loop per tree level, serial up to 256 envs on the CPU). Empty kernel launch here: {launch_us:.0f} us.")
     longest = {water: (h, f, b, nf, nb) for water, h, f, b, _, _, nf, nb in results}   # the largest H of each
     for water, (h, f, b, nf, nb) in longest.items():
         print(f"  {water}: {nf} launches forward, ~{nb} backward per control step -> launch cost alone "
