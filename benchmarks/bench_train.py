@@ -35,7 +35,7 @@ from pathlib import Path
 
 ENV = "taichi_swim/HumanoidFloat-v0"
 STARTUP_SLACK = 600.0  # s past the budget before a run counts as timed out
-PRETRAIN_STEPS = 32 * 1024  # hybrid default: 32 SHAC windows of 16 steps x 64 envs, ~4 min at ~140 env steps/s
+PRETRAIN_STEPS = 32 * 1024  # hybrid default: 32 SHAC windows of 16 steps x 64 envs, ~1.5-2 min at 250-420 env steps/s
 GOAL_HEAD, GOAL_MINUTES, GOAL_SPEEDUP = 0.9, 15.0, 5.0
 
 

@@ -141,11 +141,12 @@ def test_lambda_returns_limits():
     torch.testing.assert_close(terminated[:2], torch.tensor([[1 + g * 2], [2.0]]))
 
 
-def test_hybrid_hands_over_actor_critic_and_normalizer():
+def test_hybrid_hands_over_actor_critic_and_normalizer_when_asked():
     env = gym.make_vec(toy_envs.POINT_MASS_ID, num_envs=16)
     shac_cfg = SHACConfig(num_envs=16, horizon=16, critic_iterations=4, actor_lr=5e-3, seed=0)
     ppo_cfg = PPOConfig(num_envs=16, num_steps=16, num_env_steps=16 * 16 * 6, num_mini_batch=2, seed=0)
-    hybrid = Hybrid(env, shac_cfg, ppo_cfg, HybridConfig(pretrain_steps=16 * 16 * 4, handover_log_std=-0.5))
+    hybrid = Hybrid(env, shac_cfg, ppo_cfg, HybridConfig(pretrain_steps=16 * 16 * 4, handover_log_std=-0.5,
+                                                            handover_critic=True))
     hybrid.shac.learn()
     shac = hybrid.shac
     final = evaluate_policy(env, shac.actor, shac.obs_normalizer, 16, deterministic=True, seed=7)
@@ -162,3 +163,20 @@ def test_hybrid_hands_over_actor_critic_and_normalizer():
     hybrid.learn()
     assert hybrid.global_step == 16 * 16 * 6 and hybrid.iteration == 6
     assert np.isfinite(evaluate_policy(env, hybrid.actor, hybrid.obs_normalizer, 4)["return_mean"])
+
+
+def test_hybrid_by_default_gives_ppo_its_own_critic_and_reward_normalisation():
+    env = gym.make_vec(toy_envs.POINT_MASS_ID, num_envs=16)
+    shac_cfg = SHACConfig(num_envs=16, horizon=16, critic_iterations=4, seed=0)
+    ppo_cfg = PPOConfig(num_envs=16, num_steps=16, num_env_steps=16 * 16 * 4, num_mini_batch=2, seed=0)
+    hybrid = Hybrid(env, shac_cfg, ppo_cfg, HybridConfig(pretrain_steps=16 * 16 * 2))
+    hybrid.shac.learn()
+    shac = hybrid.shac
+    hybrid.handover()
+    ppo = hybrid.ppo
+    assert ppo.actor is shac.actor and ppo.obs_normalizer is shac.obs_normalizer
+    assert ppo.critic is not shac.critic
+    assert all(not torch.equal(a, b) for a, b in zip(ppo.critic.parameters(), shac.critic.parameters()))
+    assert bool(ppo.reward_normalizer.enabled)
+    hybrid.learn()
+    assert hybrid.global_step == 16 * 16 * 4

@@ -44,8 +44,9 @@ class RunConfig:
 
     algo: str = "ppo"
     """training algorithm: ppo, grad (SHAC through the differentiable simulator) or hybrid (SHAC for
-    --pretrain-steps, then PPO); on HumanoidFloat a SHAC env step costs ~7x a PPO one (the adjoint), and hybrid
-    reached PPO's 10-minute return with at most 1.27x fewer env steps (README), hence the ppo default"""
+    --pretrain-steps, then PPO); on HumanoidFloat the hybrid reached PPO's final head-up fraction with 1.5x fewer
+    env steps but trains in one process (its SHAC phase needs the in-process differentiable env), so it is slower
+    in wall clock (README), hence the ppo default"""
     env_name: str = DEFAULT_ENV
     """gymnasium id of the task ('module:Id' imports module first)"""
     save_dir: str = "trained-models"

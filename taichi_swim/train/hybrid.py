@@ -2,7 +2,8 @@
 
 SHAC runs for ``pretrain_steps`` env steps (rounded up to whole windows); PPO then trains for the rest of
 ``ppo_cfg.num_env_steps`` (the total budget) starting from SHAC's actor (its mean network; the log-std is set to
-``handover_log_std``), its critic and its observation normaliser. Steps and iterations count on across the phases.
+``handover_log_std``) and its observation normaliser, with a fresh critic (or SHAC's: ``handover_critic``). Steps
+and iterations count on across the phases.
 """
 from __future__ import annotations
 
@@ -20,13 +21,15 @@ class HybridConfig:
     """Hand-over settings of hybrid SHAC -> PPO training."""
 
     pretrain_steps: int = 32_768
-    """env steps of SHAC pretraining before PPO takes over (part of num_env_steps); SHAC runs at ~145 env
-    steps/s on HumanoidFloat with grid water and 64 envs, so the default is ~4 min"""
+    """env steps of SHAC pretraining before PPO takes over (part of num_env_steps); SHAC ran at 250-420 env
+    steps/s on HumanoidFloat with grid water and 64 envs, so the default is 1.5-2 min after the compile"""
     handover_log_std: float = -2.5
     """log-std of PPO's Gaussian policy at hand-over (the SHAC actor's mean is kept as is; PPO's own initial
     log-std is also -2.5: larger exploration noise makes the humanoid tumble and undoes the pretraining)"""
-    handover_critic: bool = True
-    """start PPO from SHAC's critic; PPO's reward normalisation is then off so the critic's scale stays valid"""
+    handover_critic: bool = False
+    """start PPO from SHAC's critic (PPO's reward normalisation is then off so the critic's scale stays valid);
+    off by default: on HumanoidFloat (seed 1) PPO's own fresh critic with reward normalisation reached 68.5 % head
+    up at 1.08M env steps against 33.2 % with SHAC's critic (README)"""
 
     def __post_init__(self):
         require("pretrain_steps", self.pretrain_steps, self.pretrain_steps >= 0, "must be >= 0")
@@ -75,7 +78,7 @@ class Hybrid:
                                    norm_reward=self.ppo_cfg.norm_reward and not self.cfg.handover_critic)
 
     def handover(self) -> None:
-        """Start the PPO phase from SHAC's actor (log-std reset), critic and normaliser."""
+        """Start the PPO phase from SHAC's actor (log-std reset) and normaliser (and critic if ``handover_critic``)."""
         shac = self.shac
         with torch.no_grad():
             shac.actor.log_std.fill_(self.cfg.handover_log_std)
