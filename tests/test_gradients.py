@@ -12,9 +12,10 @@ import pytest
 import torch
 
 from taichi_swim.kernels import pool
-from taichi_swim.kernels.articulation import SimParams
+from taichi_swim.kernels.articulation import Model, SimParams
 from taichi_swim.kernels.autodiff import DiffStepper, control_step
-from taichi_swim.kernels.water import WaterConfig
+from taichi_swim.kernels.dynamics import Simulator
+from taichi_swim.kernels.water import WaterConfig, WaterGrid
 
 from gradcheck import check_directional
 from models import chain_spec
@@ -186,6 +187,27 @@ def test_flat_water_backward_from_saved_window_matches_refill_and_finite_differe
     assert saved.abs().max() > 0
     assert torch.allclose(saved, refilled, rtol=1e-12, atol=0), (saved - refilled).abs().max()
     check_directional(f, [targets, ms], ["actions", "mass_scale"], rng)
+
+
+def test_thread_pool_loops_give_the_serial_loops_gradients(flat_stepper):
+    """Above ``SERIAL_LEVEL_MAX_ENVS`` envs the differentiable kernels' loops run in Taichi's thread pool (the
+    adjoints then accumulate with atomics): a simulator built that way gives the serial loops' gradient of 16
+    control steps with floor contact in flat water (the other tests run with 2 envs, serially)."""
+    sim = flat_stepper.sim
+    assert sim.serial_levels
+    params = sim.model.params
+    pooled = Simulator(Model(sim.model.spec, params, requires_grad=True), N, sim.T, requires_grad=True,
+                       fluid=WaterGrid(WaterConfig(mode="flat", dt=params.dt), N, sim.T, requires_grad=True),
+                       serial_levels=False)
+    gradients = []
+    for stepper in (flat_stepper, DiffStepper(pooled)):
+        f, targets, ms = floor_rollout(stepper, np.random.default_rng(5))
+        xs = [targets.clone().requires_grad_(True), ms.clone().requires_grad_(True)]
+        f(*xs).backward()
+        gradients.append([x.grad for x in xs])
+    for name, a, b in zip(["actions", "mass_scale"], *gradients):
+        assert a.abs().max() > 0, name
+        assert torch.allclose(a, b, rtol=1e-9, atol=1e-12), (name, (a - b).abs().max())
 
 
 def test_grid_water_backward_from_saved_window_matches_refill(stepper, monkeypatch):

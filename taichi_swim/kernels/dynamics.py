@@ -42,7 +42,8 @@ class Simulator:
     ``refresh_every`` (int), and for a grid: ``clear_sources_env``, ``step_env`` and the differentiable kernels.
     """
 
-    def __init__(self, model: Model, num_envs: int, time_len: int = 11, fluid=None, requires_grad: bool = False):
+    def __init__(self, model: Model, num_envs: int, time_len: int = 11, fluid=None, requires_grad: bool = False,
+                 serial_levels: bool | None = None):
         if model.generation != runtime.generation():
             raise RuntimeError("the Model was built before Taichi was re-initialised; build it again")
         if not (isinstance(num_envs, (int, np.integer)) and num_envs >= 1):
@@ -53,7 +54,9 @@ class Simulator:
         self.fluid = fluid
         self.requires_grad = requires_grad
         self.serial = runtime.serial_loops()    # fast-path loops on the calling thread (see runtime.serial_loops)
-        self.serial_levels = runtime.ensure_init().arch == "cpu" and self.N <= SERIAL_LEVEL_MAX_ENVS
+        if serial_levels is None:   # differentiable-path loops on the calling thread (see SERIAL_LEVEL_MAX_ENVS)
+            serial_levels = runtime.ensure_init().arch == "cpu" and self.N <= SERIAL_LEVEL_MAX_ENVS
+        self.serial_levels = bool(serial_levels)
         real = runtime.real()
         N, nb, nj, T = self.N, model.nb, model.nj, self.T
         g = requires_grad
