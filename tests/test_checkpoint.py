@@ -217,13 +217,14 @@ def test_humanoid_float_trains_with_torque_control_unless_told_otherwise():
     assert settings_from_saved(old).env_kwargs == {"water": "flat"}
 
 
-def test_env_workers_default_to_the_cores_for_ppo_and_are_refused_where_the_step_is_in_process():
+def test_env_workers_default_to_the_cores_for_ppo_and_hybrid_and_are_refused_where_the_step_is_in_process():
     import os
 
     from taichi_swim.train.config import ConfigError, parse_args
 
     assert parse_args([]).run.env_workers == (os.cpu_count() or 1)
-    assert parse_args(["--algo", "hybrid"]).run.env_workers == 1
+    assert parse_args(["--algo", "hybrid"]).run.env_workers == (os.cpu_count() or 1)   # its PPO phase
+    assert parse_args(["--algo", "grad"]).run.env_workers == 1
     assert parse_args(["--env-name", toy_envs.POINT_MASS_ID]).run.env_workers == 1
     with pytest.raises(ConfigError, match="env_workers.*grad"):
         parse_args(["--algo", "grad", "--env-workers", "2"])

@@ -180,3 +180,29 @@ def test_hybrid_by_default_gives_ppo_its_own_critic_and_reward_normalisation():
     assert bool(ppo.reward_normalizer.enabled)
     hybrid.learn()
     assert hybrid.global_step == 16 * 16 * 4
+
+
+def test_hybrid_ppo_phase_runs_on_the_factory_env_and_closes_it():
+    """``ppo_env_factory`` (the CLI's env workers) gives PPO its own env at the hand-over, once, and on resume."""
+    env = gym.make_vec(toy_envs.POINT_MASS_ID, num_envs=16)
+    built = []
+
+    def factory():
+        built.append(gym.make_vec(toy_envs.POINT_MASS_ID, num_envs=16))
+        return built[-1]
+
+    shac_cfg = SHACConfig(num_envs=16, horizon=16, critic_iterations=4, seed=0)
+    ppo_cfg = PPOConfig(num_envs=16, num_steps=16, num_env_steps=16 * 16 * 4, num_mini_batch=2, seed=0)
+    hybrid = Hybrid(env, shac_cfg, ppo_cfg, HybridConfig(pretrain_steps=16 * 16 * 2), factory)
+    hybrid.shac.learn()
+    assert built == []                    # the SHAC phase steps the differentiable env only
+    hybrid.handover()
+    hybrid.learn()
+    assert len(built) == 1 and hybrid.ppo.env is built[0] and hybrid.shac.env is env
+    assert hybrid.global_step == 16 * 16 * 4
+    state = hybrid.state_dict()
+    resumed = Hybrid(env, shac_cfg, ppo_cfg, HybridConfig(pretrain_steps=16 * 16 * 2), factory)
+    resumed.load_state_dict(state)
+    assert len(built) == 2 and resumed.ppo.env is built[1] and resumed.global_step == hybrid.global_step
+    hybrid.close()
+    assert built[0].closed and not built[1].closed

@@ -36,7 +36,12 @@ def build_trainer(settings: Settings, env):
         return PPO(env, settings.ppo)
     if algo == "grad":
         return SHAC(env, settings.shac)
-    return Hybrid(env, settings.shac, settings.ppo, settings.hybrid)
+    run = settings.run
+    ppo_env_factory = None
+    if run.env_workers > 1:
+        def ppo_env_factory():
+            return make_env(run.env_name, settings.ppo.num_envs, settings.env_kwargs, workers=run.env_workers)
+    return Hybrid(env, settings.shac, settings.ppo, settings.hybrid, ppo_env_factory)
 
 
 def make_policy(actor, obs_normalizer, action_space):
@@ -66,7 +71,8 @@ def train(settings: Settings) -> dict:
     run = settings.run
     torch.set_num_threads(run.threads or 1)
     init_taichi(run.precision, run.threads)
-    env = make_env(run.env_name, settings.ppo.num_envs, settings.env_kwargs, workers=run.env_workers)
+    in_process = run.algo != "ppo"   # SHAC steps the differentiable env here; the hybrid's PPO phase gets its own
+    env = make_env(run.env_name, settings.ppo.num_envs, settings.env_kwargs, workers=1 if in_process else run.env_workers)
     trainer = build_trainer(settings, env)
     ckpts = CheckpointManager(run.save_dir)
     resumed_from = None
@@ -93,7 +99,11 @@ def train(settings: Settings) -> dict:
                              make_policy(trainer.actor, trainer.obs_normalizer, env.single_action_space),
                              Path(run.save_dir) / "videos" / f"iter_{it:06d}.mp4")
 
-        trainer.learn(callback)
+        try:
+            trainer.learn(callback)
+        finally:
+            if isinstance(trainer, Hybrid):
+                trainer.close()
         logger.print(f"saved {ckpts.save_final(trainer, settings.flat)} at step {trainer.global_step}")
         result = {}
         if run.eval_episodes > 0:

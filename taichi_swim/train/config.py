@@ -69,8 +69,9 @@ class RunConfig:
     """iterations between console lines (the CSV and TensorBoard get every iteration)"""
     env_workers: int | None = None
     """processes stepping the envs (taichi_swim envs), each with one Taichi thread and a block of the envs;
-    unset: one per CPU core for --algo ppo, 1 for grad and hybrid (their differentiable step runs in-process).
-    2 workers stepped 64 envs 2.4x faster than one process with 2 Taichi threads (README)"""
+    unset: one per CPU core for --algo ppo and for hybrid's PPO phase, 1 for grad (its differentiable step runs
+    in-process, as does hybrid's SHAC phase). 2 workers stepped 64 envs 2.4x faster than one process with 2 Taichi
+    threads (README)"""
     threads: int | None = None
     """CPU threads for Taichi and torch (unset: Taichi keeps its set-up or uses all cores; torch uses 1 thread,
     the fastest for small MLPs)"""
@@ -102,12 +103,12 @@ class RunConfig:
         require("threads", self.threads, self.threads is None or self.threads >= 1, "must be >= 1")
         taichi_env = self.env_name.startswith("taichi_swim/")
         if self.env_workers is None:
-            self.env_workers = (os.cpu_count() or 1) if self.algo == "ppo" and taichi_env else 1
+            self.env_workers = (os.cpu_count() or 1) if self.algo != "grad" and taichi_env else 1
         require("env_workers", self.env_workers, isinstance(self.env_workers, int) and self.env_workers >= 1,
                 "must be a positive integer")
         if self.env_workers > 1:
-            require("env_workers", self.env_workers, self.algo == "ppo",
-                    f"must be 1 for --algo {self.algo} (the differentiable step runs in-process)")
+            require("env_workers", self.env_workers, self.algo != "grad",
+                    "must be 1 for --algo grad (the differentiable step runs in-process)")
             require("env_workers", self.env_workers, taichi_env, f"must be 1 for {self.env_name} (not a taichi_swim env)")
 
 

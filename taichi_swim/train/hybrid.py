@@ -3,11 +3,14 @@
 SHAC runs for ``pretrain_steps`` env steps (rounded up to whole windows); PPO then trains for the rest of
 ``ppo_cfg.num_env_steps`` (the total budget) starting from SHAC's actor (its mean network; the log-std is set to
 ``handover_log_std``) and its observation normaliser, with a fresh critic (or SHAC's: ``handover_critic``). Steps
-and iterations count on across the phases.
+and iterations count on across the phases. SHAC needs the in-process differentiable env; PPO can step the envs in
+worker processes: ``ppo_env_factory`` builds the env PPO uses (it is built at the hand-over, and closed by
+``close``).
 """
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
@@ -40,8 +43,11 @@ class Hybrid:
 
     algo = "hybrid"
 
-    def __init__(self, env, shac_cfg: SHACConfig, ppo_cfg: PPOConfig, cfg: HybridConfig):
+    def __init__(self, env, shac_cfg: SHACConfig, ppo_cfg: PPOConfig, cfg: HybridConfig,
+                 ppo_env_factory: Callable[[], object] | None = None):
         self.env, self.ppo_cfg, self.cfg = env, ppo_cfg, cfg
+        self._ppo_env_factory = ppo_env_factory
+        self._ppo_phase_env = None   # built by the factory at the hand-over
         self.total_steps = ppo_cfg.num_env_steps
         self.shac = SHAC(env, dataclasses.replace(shac_cfg, num_env_steps=max(cfg.pretrain_steps, 1)))
         self.ppo: PPO | None = None
@@ -73,6 +79,20 @@ class Hybrid:
     def iteration(self) -> int:
         return self.current.iteration
 
+    def _ppo_env(self):
+        """The env of the PPO phase: ``env`` itself, or the factory's env (built once)."""
+        if self._ppo_env_factory is None:
+            return self.env
+        if self._ppo_phase_env is None:
+            self._ppo_phase_env = self._ppo_env_factory()
+        return self._ppo_phase_env
+
+    def close(self) -> None:
+        """Close the PPO phase's own env (``env`` belongs to the caller)."""
+        if self._ppo_phase_env is not None:
+            self._ppo_phase_env.close()
+            self._ppo_phase_env = None
+
     def _ppo_config(self, start_step: int) -> PPOConfig:
         return dataclasses.replace(self.ppo_cfg, num_env_steps=max(self.total_steps - start_step, 1),
                                    norm_reward=self.ppo_cfg.norm_reward and not self.cfg.handover_critic)
@@ -82,7 +102,7 @@ class Hybrid:
         shac = self.shac
         with torch.no_grad():
             shac.actor.log_std.fill_(self.cfg.handover_log_std)
-        self.ppo = PPO(self.env, self._ppo_config(shac.global_step), actor=shac.actor,
+        self.ppo = PPO(self._ppo_env(), self._ppo_config(shac.global_step), actor=shac.actor,
                        critic=shac.critic if self.cfg.handover_critic else None, obs_normalizer=shac.obs_normalizer,
                        start_step=shac.global_step, start_iteration=shac.iteration)
         self.phase = "ppo"
@@ -107,7 +127,7 @@ class Hybrid:
             return
         inner = state["trainer"]
         start = int(inner["start_step"])
-        self.ppo = PPO(self.env, self._ppo_config(start), actor=self.shac.actor,
+        self.ppo = PPO(self._ppo_env(), self._ppo_config(start), actor=self.shac.actor,
                        critic=self.shac.critic if self.cfg.handover_critic else None,
                        obs_normalizer=self.shac.obs_normalizer, start_step=start)
         self.ppo.load_state_dict(inner)
