@@ -27,7 +27,7 @@ def test_toy_env_implements_protocol():
 def test_shac_learns_point_mass():
     env = gym.make_vec(toy_envs.POINT_MASS_ID, num_envs=32)
     cfg = SHACConfig(num_envs=32, horizon=16, num_env_steps=32 * 16 * 20, critic_iterations=8, actor_lr=5e-3, seed=0,
-                     critic_warmup_iterations=0)
+                     terminal_value=True, critic_warmup_iterations=0)
     shac = SHAC(env, cfg)
     before = evaluate_policy(env, shac.actor, shac.obs_normalizer, 16, deterministic=True, seed=123)["return_mean"]
     shac.learn()
@@ -91,7 +91,7 @@ def test_actor_loss_gradient_matches_hand_and_finite_difference(episode_steps, h
 
 def test_critic_warmup_leaves_terminal_value_out_of_actor_loss(monkeypatch):
     """Warm-up windows: the actor loss is the window's reward alone (the same whatever the critic), afterwards the
-    critic's terminal value enters it; the critic is trained in both."""
+    critic's terminal value enters it (only with ``terminal_value``, off by default); the critic is trained always."""
     n, horizon = 4, 3
     env = toy_envs.PointMassVecEnv(num_envs=n, max_episode_steps=20)
     torch.manual_seed(0)
@@ -112,8 +112,6 @@ def test_critic_warmup_leaves_terminal_value_out_of_actor_loss(monkeypatch):
     assert losses[0.0, True] - losses[5.0, True] == pytest.approx(0.9 ** horizon * 5 / horizon, rel=1e-4)
 
     env = gym.make_vec(toy_envs.POINT_MASS_ID, num_envs=n)
-    shac = SHAC(env, SHACConfig(num_envs=n, horizon=horizon, num_env_steps=n * horizon * 3, critic_warmup_iterations=2,
-                                seed=0))
     used = []
 
     def spy(*args, **kwargs):
@@ -121,10 +119,14 @@ def test_critic_warmup_leaves_terminal_value_out_of_actor_loss(monkeypatch):
         return shac_rollout(*args, **kwargs)
 
     monkeypatch.setattr(shac_module, "shac_rollout", spy)
-    critic_before = [p.clone() for p in shac.critic.parameters()]
-    shac.learn()
-    assert used == [False, False, True]
-    assert any(not torch.equal(a, b) for a, b in zip(critic_before, shac.critic.parameters()))
+    for terminal_value, expected in ((True, [False, False, True]), (False, [False, False, False])):
+        used.clear()
+        shac = SHAC(env, SHACConfig(num_envs=n, horizon=horizon, num_env_steps=n * horizon * 3,
+                                    terminal_value=terminal_value, critic_warmup_iterations=2, seed=0))
+        critic_before = [p.clone() for p in shac.critic.parameters()]
+        shac.learn()
+        assert used == expected
+        assert any(not torch.equal(a, b) for a, b in zip(critic_before, shac.critic.parameters()))
 
 
 def test_lambda_returns_limits():

@@ -1,9 +1,9 @@
 """Short-Horizon Actor-Critic (SHAC, Xu et al. 2022): analytic policy gradients through a differentiable env.
 
 Each iteration rolls the policy for ``horizon`` steps in every env, keeping the autograd tape from the window's
-first state. The actor loss is the negative discounted window return plus a discounted terminal value from a
-target critic, ``-(sum_t gamma^t r_t + gamma^H V(s_H)) / (H * N)`` with episode ends inside the window splitting
-it into segments (terminations bootstrap 0, time-outs V(final_obs)). The critic regresses TD(lambda) targets of
+first state. The actor loss is the negative discounted window return, optionally (``terminal_value``) plus a
+discounted terminal value from a target critic, ``-(sum_t gamma^t r_t + gamma^H V(s_H)) / (H * N)`` with episode
+ends inside the window splitting it into segments (terminations bootstrap 0, time-outs V(final_obs)). The critic regresses TD(lambda) targets of
 the window (computed with the target critic), then the target critic is moved towards it. ``env.detach()`` cuts
 the tape between windows. Actor, critic and observation normaliser are the classes PPO uses, so hybrid training
 can hand them over; SHAC acts with the actor's mean (plus optional reparameterised noise).
@@ -59,8 +59,9 @@ def as_differentiable(env) -> DifferentiableVectorEnv:
 class SHACConfig:
     """SHAC hyperparameters (defaults follow the paper's locomotion settings, scaled to small networks)."""
 
-    horizon: int = 16
-    """short horizon H: differentiable steps per window before the tape is cut"""
+    horizon: int = 32
+    """short horizon H: differentiable steps per window before the tape is cut (on HumanoidFloat, 200k env steps:
+    H = 16 reached 41 % head up, 32 69 %, 48 stayed under water: README)"""
     num_envs: int = 64
     """number of parallel environments (CLI: --num-processes)"""
     num_env_steps: int = 1_000_000
@@ -81,10 +82,14 @@ class SHACConfig:
     """discount factor"""
     gae_lambda: float = 0.95
     """lambda of the critic's TD(lambda) targets"""
+    terminal_value: bool = False
+    """add the target critic's discounted value of each window's last state to the actor loss (SHAC's tail term);
+    off by default: on HumanoidFloat (H = 32, 64 envs) the window's reward alone gave 69 % head up after 200k env
+    steps, and the critic's gradient drove the head down (README). The critic is trained either way (it is
+    handed to PPO with --handover-critic)"""
     critic_warmup_iterations: int = 15
-    """iterations (windows) in which the actor loss has no terminal value (reward of the window only) while the
-    critic already learns; on HumanoidFloat an untrained critic's gradient dominated the window's and drove the
-    head down (README)"""
+    """with terminal_value: iterations (windows) in which the actor loss has no terminal value (reward of the
+    window only) while the critic already learns"""
     target_tau: float = 0.8
     """soft target update target <- (1 - tau) * target + tau * critic per iteration (SHAC's alpha = 1 - tau)"""
     actor_max_grad_norm: float = 1.0
@@ -236,7 +241,7 @@ class SHAC:
                 group["lr"] = lr * frac
         roll = shac_rollout(self.env, self.actor, self.obs_normalizer, self.target_critic, self._obs, cfg.horizon,
                             cfg.gamma, cfg.exploration_std,
-                            terminal_value=self.iteration >= cfg.critic_warmup_iterations)
+                            terminal_value=cfg.terminal_value and self.iteration >= cfg.critic_warmup_iterations)
         self.actor_optimizer.zero_grad()
         roll["actor_loss"].backward()
         grad_norm = float(torch.nn.utils.clip_grad_norm_(self.actor.parameters(), cfg.actor_max_grad_norm))
