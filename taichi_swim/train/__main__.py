@@ -38,7 +38,7 @@ def build_trainer(settings: Settings, env):
         return SHAC(env, settings.shac)
     run = settings.run
     ppo_env_factory = None
-    if run.env_workers > 1:
+    if run.env_workers > 1 or env.num_envs != settings.ppo.num_envs:
         def ppo_env_factory():
             return make_env(run.env_name, settings.ppo.num_envs, settings.env_kwargs, workers=run.env_workers)
     return Hybrid(env, settings.shac, settings.ppo, settings.hybrid, ppo_env_factory)
@@ -71,8 +71,11 @@ def train(settings: Settings) -> dict:
     run = settings.run
     torch.set_num_threads(run.threads or 1)
     init_taichi(run.precision, run.threads)
-    in_process = run.algo != "ppo"   # SHAC steps the differentiable env here; the hybrid's PPO phase gets its own
-    env = make_env(run.env_name, settings.ppo.num_envs, settings.env_kwargs, workers=1 if in_process else run.env_workers)
+    if run.algo == "ppo":
+        env = make_env(run.env_name, settings.ppo.num_envs, settings.env_kwargs, workers=run.env_workers)
+    else:   # SHAC steps the differentiable env in this process; the hybrid's PPO phase may get its own env
+        num_envs = settings.hybrid.pretrain_num_envs if run.algo == "hybrid" else None
+        env = make_env(run.env_name, num_envs or settings.ppo.num_envs, settings.env_kwargs)
     trainer = build_trainer(settings, env)
     ckpts = CheckpointManager(run.save_dir)
     resumed_from = None
@@ -83,7 +86,9 @@ def train(settings: Settings) -> dict:
         resumed_from = trainer.global_step
     with RunLogger(run.save_dir, settings.num_env_steps, start_step=resumed_from or 0, log_interval=run.log_interval,
                    progress=run.progress, tensorboard=run.tensorboard) as logger:
-        logger.print(f"algo {run.algo} | env {run.env_name} {settings.env_kwargs} | num_envs {env.num_envs} "
+        shac_envs = f", SHAC phase {env.num_envs} in-process" if env.num_envs != settings.ppo.num_envs else ""
+        logger.print(f"algo {run.algo} | env {run.env_name} {settings.env_kwargs} | num_envs {settings.ppo.num_envs}"
+                     f"{shac_envs} "
                      f"({run.env_workers} env worker{'s' if run.env_workers > 1 else ''}) | "
                      f"num_env_steps {settings.num_env_steps} | save_dir {run.save_dir}")
         if resumed_from is not None:

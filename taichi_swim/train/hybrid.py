@@ -26,6 +26,9 @@ class HybridConfig:
     pretrain_steps: int = 32_768
     """env steps of SHAC pretraining before PPO takes over (part of num_env_steps); SHAC ran at 250-420 env
     steps/s on HumanoidFloat with grid water and 64 envs, so the default is 1.5-2 min after the compile"""
+    pretrain_num_envs: int | None = None
+    """environments of the SHAC phase (unset: num_envs); the PPO phase then steps its own num_envs envs. Fewer
+    envs give more actor updates per env step (README)"""
     handover_log_std: float = -2.5
     """log-std of PPO's Gaussian policy at hand-over (the SHAC actor's mean is kept as is; PPO's own initial
     log-std is also -2.5: larger exploration noise makes the humanoid tumble and undoes the pretraining)"""
@@ -36,6 +39,8 @@ class HybridConfig:
 
     def __post_init__(self):
         require("pretrain_steps", self.pretrain_steps, self.pretrain_steps >= 0, "must be >= 0")
+        require("pretrain_num_envs", self.pretrain_num_envs, self.pretrain_num_envs is None or self.pretrain_num_envs >= 1,
+                "must be a positive integer")
 
 
 class Hybrid:
