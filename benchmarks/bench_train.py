@@ -33,9 +33,11 @@ import sys
 import time
 from pathlib import Path
 
+from taichi_swim.train.hybrid import HybridConfig
+from taichi_swim.train.ppo import PPOConfig
+
 ENV = "taichi_swim/HumanoidFloat-v0"
 STARTUP_SLACK = 600.0  # s past the budget before a run counts as timed out
-PRETRAIN_STEPS = 32 * 1024  # hybrid default: 32 SHAC windows of 16 steps x 64 envs, ~1.5-2 min at 250-420 env steps/s
 GOAL_HEAD, GOAL_MINUTES, GOAL_SPEEDUP = 0.9, 15.0, 5.0
 
 
@@ -71,7 +73,7 @@ def train(algo: str, seed: int, args, run_dir: Path) -> str:
         cmd += ["--water", args.water]
     cmd += shlex.split(args.train_args)
     if algo == "hybrid":
-        pretrain = min(PRETRAIN_STEPS, steps // 3) if args.pretrain_steps is None else args.pretrain_steps
+        pretrain = min(HybridConfig.pretrain_steps, steps // 3) if args.pretrain_steps is None else args.pretrain_steps
         cmd += ["--pretrain-steps", str(pretrain)]
     shutil.rmtree(run_dir, ignore_errors=True)
     run_dir.mkdir(parents=True)
@@ -215,8 +217,6 @@ def report_goals(seed: int, results: dict, failures: dict, speeds: dict) -> None
 
 
 def main():
-    from taichi_swim.train.ppo import PPOConfig
-
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--minutes", type=float, default=15.0, help="wall-clock training budget per run [min]")
     ap.add_argument("--algos", nargs="+", default=["ppo"],
@@ -237,8 +237,8 @@ def main():
                     help="expected training env steps/s, sizes --checkpoint-every (PPO with the CLI defaults on "
                          "2 shared cores with 2 env workers, rollouts overlapped with the update: 2700-3200)")
     ap.add_argument("--pretrain-steps", type=int, default=None,
-                    help=f"hybrid SHAC steps (default: {PRETRAIN_STEPS}, about 4 min of SHAC on the grid water; at "
-                         "most a third of the step budget)")
+                    help=f"hybrid SHAC steps (default: the CLI's {HybridConfig.pretrain_steps}, 5-8 min of SHAC on "
+                         "the grid water; at most a third of the step budget)")
     ap.add_argument("--quick", action="store_true", help="1-minute budget, 2 evaluation episodes")
     args = ap.parse_args()
     # A shell's background job ignores SIGINT and its children inherit that; the runs must stop on SIGINT.

@@ -23,9 +23,10 @@ from .shac import SHAC, SHACConfig
 class HybridConfig:
     """Hand-over settings of hybrid SHAC -> PPO training."""
 
-    pretrain_steps: int = 32_768
-    """env steps of SHAC pretraining before PPO takes over (part of num_env_steps); SHAC ran at 250-420 env
-    steps/s on HumanoidFloat with grid water and 64 envs, so the default is 1.5-2 min after the compile"""
+    pretrain_steps: int = 256_000
+    """env steps of SHAC pretraining before PPO takes over (part of num_env_steps), rounded up to whole windows;
+    on HumanoidFloat (grid water, 64 envs, H = 32) SHAC ran at 500-900 env steps/s and reached 84 % head up at
+    256k env steps, which PPO alone reached after ~1.7M (README)"""
     pretrain_num_envs: int | None = None
     """environments of the SHAC phase (unset: num_envs); the PPO phase then steps its own num_envs envs. Fewer
     envs give more actor updates per env step (README)"""
