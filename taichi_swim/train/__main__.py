@@ -53,14 +53,16 @@ def make_policy(actor, obs_normalizer, action_space):
     return policy
 
 
-def init_taichi(precision: str | None, threads: int | None) -> None:
-    """Initialise Taichi through ``taichi_swim.runtime``; an existing set-up is only changed by explicit settings."""
+def init_taichi(precision: str | None, threads: int | None, default_threads: int | None = None) -> None:
+    """Initialise Taichi through ``taichi_swim.runtime``; an existing set-up is only changed by explicit settings.
+
+    ``default_threads`` is the thread count of a new set-up when ``threads`` is unset (None: all cores)."""
     from taichi_swim import runtime
 
     current = runtime.current()
     if current is not None and precision is None and threads is None:
         return
-    base = current or runtime.RuntimeConfig()
+    base = current or runtime.RuntimeConfig(**({} if default_threads is None else {"num_threads": default_threads}))
     wanted = dataclasses.replace(base, precision=precision or base.precision,
                                  num_threads=base.num_threads if threads is None else threads)
     runtime.init(**dataclasses.asdict(wanted))
@@ -70,7 +72,8 @@ def train(settings: Settings) -> dict:
     """Run training as configured; returns the final deterministic evaluation (empty if ``eval_episodes`` is 0)."""
     run = settings.run
     torch.set_num_threads(run.threads or 1)
-    init_taichi(run.precision, run.threads)
+    # SHAC's differentiable kernels run their loops on the calling thread; a thread pool only adds hand-offs
+    init_taichi(run.precision, run.threads, default_threads=None if run.algo == "ppo" else 1)
     if run.algo == "ppo":
         env = make_env(run.env_name, settings.ppo.num_envs, settings.env_kwargs, workers=run.env_workers)
     else:   # SHAC steps the differentiable env in this process; the hybrid's PPO phase may get its own env

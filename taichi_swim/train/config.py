@@ -73,8 +73,9 @@ class RunConfig:
     in-process, as does hybrid's SHAC phase). 2 workers stepped 64 envs 2.4x faster than one process with 2 Taichi
     threads (README)"""
     threads: int | None = None
-    """CPU threads for Taichi and torch (unset: Taichi keeps its set-up or uses all cores; torch uses 1 thread,
-    the fastest for small MLPs)"""
+    """CPU threads for Taichi and torch (unset: Taichi keeps its set-up, else uses all cores for ppo and 1 thread
+    for grad and hybrid, whose differentiable step ran 500-600 env steps/s with 2 threads and 700-900 with 1;
+    torch uses 1 thread, the fastest for small MLPs)"""
     precision: str | None = None
     """Taichi floating-point precision: float32 or float64 (unset: keep an existing Taichi set-up, else float32)"""
     progress: bool = True
