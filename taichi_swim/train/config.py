@@ -74,8 +74,8 @@ class RunConfig:
     threads (README)"""
     threads: int | None = None
     """CPU threads for Taichi and torch (unset: Taichi keeps its set-up, else uses all cores for ppo and 1 thread
-    for grad and hybrid, whose differentiable step ran 500-600 env steps/s with 2 threads and 700-900 with 1;
-    torch uses 1 thread, the fastest for small MLPs)"""
+    for grad and hybrid, whose differentiable kernels run their loops on the calling thread up to 256 envs; torch
+    uses 1 thread, the fastest for small MLPs)"""
     precision: str | None = None
     """Taichi floating-point precision: float32 or float64 (unset: keep an existing Taichi set-up, else float32)"""
     progress: bool = True
