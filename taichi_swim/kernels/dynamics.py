@@ -33,6 +33,12 @@ ABA_LEVELS_PER_LAUNCH = 3
 SERIAL_LEVEL_MAX_ENVS = 256
 
 
+@ti.func
+def box_corner_sign(k):
+    """Signs (+-1, 3-vector) of corner k (0..7) of a box along its x, y, z half extents (bits 0, 1, 2 of k)."""
+    return ti.Vector([float(k & 1), float((k >> 1) & 1), float((k >> 2) & 1)]) * 2.0 - 1.0
+
+
 @ti.data_oriented
 class Simulator:
     """N environments of one model. ``time_len`` slots of state; step t reads slot t and writes slot t+1.
@@ -166,7 +172,7 @@ class Simulator:
         """Body, world position and floor penetration [m] of corner k (0..7) of geom g's box."""
         m = self.model
         b = m.geom_body[g]
-        sign = ti.Vector([float(k & 1), float((k >> 1) & 1), float((k >> 2) & 1)]) * 2.0 - 1.0
+        sign = box_corner_sign(k)
         corner = self.pw[e, b] + mv(self.Rw[e, b], m.geom_pos[g] + mv(m.geom_rot[g], sign * m.geom_half[g]))
         return b, corner, m.params.floor_height - corner[2]
 
@@ -233,7 +239,7 @@ class Simulator:
                     hz = ti.Vector([(R[2, 0] * G[0, k] + R[2, 1] * G[1, k] + R[2, 2] * G[2, k]) * half[k]
                                     for k in ti.static(range(3))])
                     for k in range(8):
-                        sign = ti.Vector([float(k & 1), float((k >> 1) & 1), float((k >> 2) & 1)]) * 2.0 - 1.0
+                        sign = box_corner_sign(k)
                         pen = m.params.floor_height - (centre[2] + sign.dot(hz))
                         self.corner_near[e, g * 8 + k] = ti.cast(pen > -cutoff, ti.i32)
                 else:
