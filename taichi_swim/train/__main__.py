@@ -1,8 +1,9 @@
 """``python -m taichi_swim.train``: train a policy with PPO, SHAC (``--algo grad``) or SHAC-then-PPO (hybrid).
 
-Runs with no arguments (PPO, torque control, on ``taichi_swim/HumanoidFloat-v0``); ``--help`` lists every setting. Writes to
-``--save-dir``: ``ckpt_{iter:06d}.pt``, ``latest.pt``, ``final.pt``, ``console_output.log``, ``progress.csv``,
-``tb/`` and ``learning_curve.png``; ends with a deterministic evaluation of the final policy.
+Runs with no arguments (hybrid: SHAC, then PPO; torque control; on ``taichi_swim/HumanoidFloat-v0``); ``--help``
+lists every setting. Writes to ``--save-dir``: ``ckpt_{iter:06d}.pt``, ``latest.pt``, ``final.pt``,
+``console_output.log``, ``progress.csv``, ``tb/`` and ``learning_curve.png``; ends with a deterministic evaluation
+of the final policy.
 """
 from __future__ import annotations
 

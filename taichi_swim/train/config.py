@@ -42,11 +42,10 @@ class ConfigError(ValueError):
 class RunConfig:
     """Run-level settings (what to train, where to write, how to log)."""
 
-    algo: str = "ppo"
+    algo: str = "hybrid"
     """training algorithm: ppo, grad (SHAC through the differentiable simulator) or hybrid (SHAC for
-    --pretrain-steps, then PPO); on HumanoidFloat the hybrid reached PPO's final head-up fraction with 1.5x fewer
-    env steps but trains in one process (its SHAC phase needs the in-process differentiable env), so it is slower
-    in wall clock (README), hence the ppo default"""
+    --pretrain-steps in this process, then PPO on the env workers); on HumanoidFloat the hybrid needed 1.7-2x fewer
+    env steps than PPO alone for ~90 % head up and about the same wall clock (README)"""
     env_name: str = DEFAULT_ENV
     """gymnasium id of the task ('module:Id' imports module first)"""
     save_dir: str = "trained-models"
