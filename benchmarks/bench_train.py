@@ -13,8 +13,8 @@ the CLI's default unless given; a run that gets through it before the wall clock
 on the env the run trained on (built from the checkpoint's settings). The table has the env steps and wall time of
 each checkpoint (from ``progress.csv``), its mean return and the fraction of steps with the head above water; the
 summary gives the training FPS and whether the goal (head above water >= 90 % within 15 min) was met. With
-``--algos ppo hybrid`` it also compares env steps to PPO's final return. A run that fails, or writes no checkpoint,
-is reported as ``<algo>: not available (reason)``.
+``--algos ppo hybrid`` it also compares env steps to PPO's final mean return and head-up fraction. A run that
+fails, or writes no checkpoint, is reported as ``<algo>: not available (reason)``.
 
     python benchmarks/bench_train.py [--quick] [--minutes 15] [--algos ppo hybrid] [--seeds 1] [--num-processes N]
                                      [--water grid|flat] [--train-args "--using-torque-ctrl 0"]
@@ -174,9 +174,9 @@ def throughput(run_dir: Path, budget: float) -> str:
             f"steps/s overall (per-iteration fps median {fps[len(fps) // 2]:.0f}, range {fps[0]:.0f}-{fps[-1]:.0f})")
 
 
-def first_reaching(rows: list[dict], score: float) -> dict | None:
-    """First checkpoint whose mean return is at least ``score``."""
-    return next((r for r in rows if r["ret"] >= score), None)
+def first_reaching(rows: list[dict], key: str, score: float) -> dict | None:
+    """First checkpoint whose ``key`` (``ret``: mean return, ``head``: head-up fraction) is at least ``score``."""
+    return next((r for r in rows if r[key] >= score), None)
 
 
 def report_goals(seed: int, results: dict, failures: dict, speeds: dict) -> None:
@@ -195,25 +195,26 @@ def report_goals(seed: int, results: dict, failures: dict, speeds: dict) -> None
         print(f"  {algo}: not available ({reason})")
     if len(results) + len(failures) < 2:
         return
-    print(f"seed {seed}, goal: hybrid reaches PPO's final mean return with >= {GOAL_SPEEDUP:.0f}x fewer env steps")
+    print(f"seed {seed}, goal: hybrid reaches PPO's final score with >= {GOAL_SPEEDUP:.0f}x fewer env steps")
     if "ppo" not in results:
         print("  not evaluated: " + (f"ppo: not available ({failures['ppo']})" if "ppo" in failures
                                      else "ppo was not run"))
         return
-    score = results["ppo"][-1]["ret"]
-    ppo_hit = first_reaching(results["ppo"], score)
-    print(f"  ppo final mean return {score:.3f}, first reached at {ppo_hit['steps']} steps ({ppo_hit['checkpoint']})")
     if "hybrid" not in results:
         print("  hybrid: " + (f"not available ({failures['hybrid']})" if "hybrid" in failures else "not run"))
         return
-    hyb_hit = first_reaching(results["hybrid"], score)
-    if hyb_hit is None:
-        best = max(results["hybrid"], key=lambda r: r["ret"])
-        print(f"  hybrid: never reached it (best {best['ret']:.3f} at {best['steps']} steps) -> no")
-        return
-    ratio = ppo_hit["steps"] / hyb_hit["steps"]
-    print(f"  hybrid first reached it at {hyb_hit['steps']} steps ({hyb_hit['checkpoint']}): {ratio:.2f}x fewer "
-          f"-> {'yes' if ratio >= GOAL_SPEEDUP else 'no'}")
+    for key, name, fmt in (("ret", "mean return", "{:.3f}"), ("head", "head-up fraction", "{:.1%}")):
+        score = results["ppo"][-1][key]
+        ppo_hit = first_reaching(results["ppo"], key, score)
+        line = f"  by {name}: ppo final {fmt.format(score)}, first reached at {ppo_hit['steps']} steps; hybrid "
+        hyb_hit = first_reaching(results["hybrid"], key, score)
+        if hyb_hit is None:
+            best = max(results["hybrid"], key=lambda r: r[key])
+            print(line + f"never reached it (best {fmt.format(best[key])} at {best['steps']} steps) -> no")
+            continue
+        ratio = ppo_hit["steps"] / hyb_hit["steps"]
+        print(line + f"at {hyb_hit['steps']} steps ({hyb_hit['checkpoint']}): {ratio:.2f}x fewer "
+              f"-> {'yes' if ratio >= GOAL_SPEEDUP else 'no'}")
 
 
 def main():
