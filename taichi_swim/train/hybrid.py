@@ -40,8 +40,8 @@ class HybridConfig:
 
     def __post_init__(self):
         require("pretrain_steps", self.pretrain_steps, self.pretrain_steps >= 0, "must be >= 0")
-        require("pretrain_num_envs", self.pretrain_num_envs, self.pretrain_num_envs is None or self.pretrain_num_envs >= 1,
-                "must be a positive integer")
+        require("pretrain_num_envs", self.pretrain_num_envs,
+                self.pretrain_num_envs is None or self.pretrain_num_envs >= 1, "must be a positive integer")
 
 
 class Hybrid:
