@@ -25,11 +25,12 @@ class HybridConfig:
 
     pretrain_steps: int = 256_000
     """env steps of SHAC pretraining before PPO takes over (part of num_env_steps), rounded up to whole windows;
-    on HumanoidFloat (grid water, 64 envs, H = 32) SHAC ran at 500-900 env steps/s and reached 84 % head up at
-    256k env steps, which PPO alone reached after ~1.7M (README)"""
+    on HumanoidFloat (grid water, 64 envs, H = 32) SHAC ran at 480-900 env steps/s and had the head up 48-84 % of
+    the time at 256k env steps in three runs (PPO alone: 80 % after ~1.5M; README)"""
     pretrain_num_envs: int | None = None
     """environments of the SHAC phase (unset: num_envs); the PPO phase then steps its own num_envs envs. Fewer
-    envs give more actor updates per env step (README)"""
+    envs give more actor updates per env step: on HumanoidFloat 16 envs were ahead of 64 at 100k env steps and
+    behind from 200k on (one run each; README)"""
     handover_log_std: float = -2.5
     """log-std of PPO's Gaussian policy at hand-over (the SHAC actor's mean is kept as is; PPO's own initial
     log-std is also -2.5: larger exploration noise makes the humanoid tumble and undoes the pretraining)"""

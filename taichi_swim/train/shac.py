@@ -5,9 +5,9 @@ first state. The actor loss is the negative discounted window return, optionally
 discounted terminal value from a target critic, ``-(sum_t gamma^t r_t + gamma^H V(s_H)) / (H * N)`` with episode
 ends inside the window splitting it into segments (terminations bootstrap 0, time-outs V(final_obs)). The critic
 regresses TD(lambda) targets of the window (computed with the target critic), then the target critic is moved
-towards it. ``env.detach()`` cuts
-the tape between windows. Actor, critic and observation normaliser are the classes PPO uses, so hybrid training
-can hand them over; SHAC acts with the actor's mean (plus optional reparameterised noise).
+towards it. ``env.detach()`` cuts the tape between windows. Actor, critic and observation normaliser are the
+classes PPO uses, so hybrid training can hand them over; SHAC acts with the actor's mean (plus optional
+reparameterised noise).
 """
 from __future__ import annotations
 
