@@ -208,22 +208,3 @@ def test_hybrid_ppo_phase_runs_on_the_factory_env_and_closes_it():
     assert len(built) == 2 and resumed.ppo.env is built[1] and resumed.global_step == hybrid.global_step
     hybrid.close()
     assert built[0].closed and not built[1].closed
-
-
-def test_hybrid_critic_warmup_keeps_the_actor_for_its_steps_then_trains_it():
-    env = gym.make_vec(toy_envs.POINT_MASS_ID, num_envs=16)
-    shac_cfg = SHACConfig(num_envs=16, horizon=16, critic_iterations=4, seed=0)
-    ppo_cfg = PPOConfig(num_envs=16, num_steps=16, num_env_steps=16 * 16 * 5, num_mini_batch=2, seed=0)
-    hybrid = Hybrid(env, shac_cfg, ppo_cfg, HybridConfig(pretrain_steps=16 * 16 * 2,
-                                                            handover_critic_warmup_steps=16 * 16 * 2))
-    hybrid.shac.learn()
-    hybrid.handover()
-    ppo = hybrid.ppo
-    actor0 = [p.clone() for p in ppo.actor.parameters()]
-    critic0 = [p.clone() for p in ppo.critic.parameters()]
-    for _ in range(2):                     # the warm-up: two PPO iterations of 256 env steps
-        ppo.train_iteration()
-    assert all(torch.equal(a, b) for a, b in zip(actor0, ppo.actor.parameters()))
-    assert any(not torch.equal(a, b) for a, b in zip(critic0, ppo.critic.parameters()))
-    ppo.train_iteration()
-    assert any(not torch.equal(a, b) for a, b in zip(actor0, ppo.actor.parameters()))

@@ -34,8 +34,6 @@ class HybridConfig:
     handover_log_std: float = -2.5
     """log-std of PPO's Gaussian policy at hand-over (the SHAC actor's mean is kept as is; PPO's own initial
     log-std is also -2.5: larger exploration noise makes the humanoid tumble and undoes the pretraining)"""
-    handover_critic_warmup_steps: int = 0
-    """env steps after the hand-over in which PPO trains its critic alone (the actor keeps SHAC's policy)"""
     handover_critic: bool = False
     """start PPO from SHAC's critic (PPO's reward normalisation is then off so the critic's scale stays valid);
     off by default: on HumanoidFloat (seed 1) PPO's own fresh critic with reward normalisation reached 68.5 % head
@@ -43,8 +41,6 @@ class HybridConfig:
 
     def __post_init__(self):
         require("pretrain_steps", self.pretrain_steps, self.pretrain_steps >= 0, "must be >= 0")
-        require("handover_critic_warmup_steps", self.handover_critic_warmup_steps,
-                self.handover_critic_warmup_steps >= 0, "must be >= 0")
         require("pretrain_num_envs", self.pretrain_num_envs,
                 self.pretrain_num_envs is None or self.pretrain_num_envs >= 1, "must be a positive integer")
 
@@ -115,8 +111,7 @@ class Hybrid:
             shac.actor.log_std.fill_(self.cfg.handover_log_std)
         self.ppo = PPO(self._ppo_env(), self._ppo_config(shac.global_step), actor=shac.actor,
                        critic=shac.critic if self.cfg.handover_critic else None, obs_normalizer=shac.obs_normalizer,
-                       start_step=shac.global_step, start_iteration=shac.iteration,
-                       critic_warmup_steps=self.cfg.handover_critic_warmup_steps)
+                       start_step=shac.global_step, start_iteration=shac.iteration)
         self.phase = "ppo"
 
     def learn(self, callback=None) -> None:
@@ -141,7 +136,6 @@ class Hybrid:
         start = int(inner["start_step"])
         self.ppo = PPO(self._ppo_env(), self._ppo_config(start), actor=self.shac.actor,
                        critic=self.shac.critic if self.cfg.handover_critic else None,
-                       obs_normalizer=self.shac.obs_normalizer, start_step=start,
-                       critic_warmup_steps=self.cfg.handover_critic_warmup_steps)
+                       obs_normalizer=self.shac.obs_normalizer, start_step=start)
         self.ppo.load_state_dict(inner)
         self.phase = "ppo"

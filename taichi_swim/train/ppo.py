@@ -165,17 +165,14 @@ class PPO:
     """PPO trainer holding the actor, critic, normalisers, optimiser and the env's current observation.
 
     ``actor``/``critic``/``obs_normalizer`` may be passed in (hybrid hand-over); otherwise they are built from
-    ``cfg``. Steps and iterations count on from ``start_step``/``start_iteration``. For the first
-    ``critic_warmup_steps`` env steps the updates train the critic alone (the actor keeps its policy).
+    ``cfg``. Steps and iterations count on from ``start_step``/``start_iteration``.
     """
 
     algo = "ppo"
 
     def __init__(self, env, cfg: PPOConfig, actor: GaussianActor | None = None, critic: Critic | None = None,
-                 obs_normalizer: ObsNormalizer | None = None, start_step: int = 0, start_iteration: int = 0,
-                 critic_warmup_steps: int = 0):
+                 obs_normalizer: ObsNormalizer | None = None, start_step: int = 0, start_iteration: int = 0):
         self.env, self.cfg = env, cfg
-        self.critic_warmup_steps = int(critic_warmup_steps)
         torch.manual_seed(cfg.seed)
         obs_dim = int(np.prod(env.single_observation_space.shape))
         act_dim = int(np.prod(env.single_action_space.shape))
@@ -301,7 +298,6 @@ class PPO:
         n = b["obs"].shape[0]
         params = [*self.actor.parameters(), *self.critic.parameters()]
         batches = min(cfg.num_mini_batch, n)
-        actor_learns = self.global_step >= self.start_step + self.critic_warmup_steps
         stats = torch.zeros(cfg.ppo_epoch * batches, len(UPDATE_STATS))   # read once at the end: no sync per step
         for epoch in range(cfg.ppo_epoch):
             perm = torch.randperm(n)       # shuffled once per epoch: minibatches are then contiguous views
@@ -313,9 +309,7 @@ class PPO:
                 pg_loss = ppo_policy_loss(new_logp, old_logp, adv, cfg.clip_param)
                 v_loss = ppo_value_loss(self.critic(obs), old_values, returns,
                                         cfg.clip_param if cfg.clip_value_loss else None)
-                loss = cfg.value_loss_coef * v_loss
-                if actor_learns:
-                    loss = loss + pg_loss - cfg.entropy_coef * entropy
+                loss = pg_loss - cfg.entropy_coef * entropy + cfg.value_loss_coef * v_loss
                 self.optimizer.zero_grad()
                 loss.backward()
                 grad_norm = torch.nn.utils.clip_grad_norm_(params, cfg.max_grad_norm)
