@@ -208,3 +208,17 @@ def test_hybrid_ppo_phase_runs_on_the_factory_env_and_closes_it():
     assert len(built) == 2 and resumed.ppo.env is built[1] and resumed.global_step == hybrid.global_step
     hybrid.close()
     assert built[0].closed and not built[1].closed
+
+
+@pytest.mark.parametrize("freeze", [False, True])
+def test_hybrid_freeze_normalizer_keeps_the_handed_over_statistics(freeze):
+    env = gym.make_vec(toy_envs.POINT_MASS_ID, num_envs=16)
+    shac_cfg = SHACConfig(num_envs=16, horizon=16, critic_iterations=4, seed=0)
+    ppo_cfg = PPOConfig(num_envs=16, num_steps=16, num_env_steps=16 * 16 * 4, num_mini_batch=2, seed=0)
+    hybrid = Hybrid(env, shac_cfg, ppo_cfg, HybridConfig(pretrain_steps=16 * 16 * 2, handover_freeze_normalizer=freeze))
+    hybrid.shac.learn()
+    before = {k: v.clone() for k, v in hybrid.shac.obs_normalizer.state_dict().items()}
+    hybrid.handover()
+    hybrid.learn()
+    after = hybrid.ppo.obs_normalizer.state_dict()
+    assert all(torch.equal(v, after[k]) for k, v in before.items()) == freeze

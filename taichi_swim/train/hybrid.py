@@ -34,6 +34,9 @@ class HybridConfig:
     handover_log_std: float = -2.5
     """log-std of PPO's Gaussian policy at hand-over (the SHAC actor's mean is kept as is; PPO's own initial
     log-std is also -2.5: larger exploration noise makes the humanoid tumble and undoes the pretraining)"""
+    handover_freeze_normalizer: bool = False
+    """keep the observation normaliser SHAC hands over as it is during PPO (PPO otherwise goes on updating it, which
+    changes the handed-over policy even before PPO's first update)"""
     handover_critic: bool = False
     """start PPO from SHAC's critic (PPO's reward normalisation is then off so the critic's scale stays valid);
     off by default: on HumanoidFloat (seed 1) PPO's own fresh critic with reward normalisation reached 68.5 % head
@@ -111,7 +114,8 @@ class Hybrid:
             shac.actor.log_std.fill_(self.cfg.handover_log_std)
         self.ppo = PPO(self._ppo_env(), self._ppo_config(shac.global_step), actor=shac.actor,
                        critic=shac.critic if self.cfg.handover_critic else None, obs_normalizer=shac.obs_normalizer,
-                       start_step=shac.global_step, start_iteration=shac.iteration)
+                       start_step=shac.global_step, start_iteration=shac.iteration,
+                       update_obs_normalizer=not self.cfg.handover_freeze_normalizer)
         self.phase = "ppo"
 
     def learn(self, callback=None) -> None:
@@ -136,6 +140,7 @@ class Hybrid:
         start = int(inner["start_step"])
         self.ppo = PPO(self._ppo_env(), self._ppo_config(start), actor=self.shac.actor,
                        critic=self.shac.critic if self.cfg.handover_critic else None,
-                       obs_normalizer=self.shac.obs_normalizer, start_step=start)
+                       obs_normalizer=self.shac.obs_normalizer, start_step=start,
+                       update_obs_normalizer=not self.cfg.handover_freeze_normalizer)
         self.ppo.load_state_dict(inner)
         self.phase = "ppo"

@@ -165,14 +165,17 @@ class PPO:
     """PPO trainer holding the actor, critic, normalisers, optimiser and the env's current observation.
 
     ``actor``/``critic``/``obs_normalizer`` may be passed in (hybrid hand-over); otherwise they are built from
-    ``cfg``. Steps and iterations count on from ``start_step``/``start_iteration``.
+    ``cfg``. Steps and iterations count on from ``start_step``/``start_iteration``. ``update_obs_normalizer=False``
+    keeps the observation normaliser's statistics as they are.
     """
 
     algo = "ppo"
 
     def __init__(self, env, cfg: PPOConfig, actor: GaussianActor | None = None, critic: Critic | None = None,
-                 obs_normalizer: ObsNormalizer | None = None, start_step: int = 0, start_iteration: int = 0):
+                 obs_normalizer: ObsNormalizer | None = None, start_step: int = 0, start_iteration: int = 0,
+                 update_obs_normalizer: bool = True):
         self.env, self.cfg = env, cfg
+        self.update_obs_normalizer = update_obs_normalizer
         torch.manual_seed(cfg.seed)
         obs_dim = int(np.prod(env.single_observation_space.shape))
         act_dim = int(np.prod(env.single_action_space.shape))
@@ -241,7 +244,8 @@ class PPO:
                    valid=torch.ones(T, N, dtype=torch.bool))
         episodes, lengths, terms = [], [], {}
         for t in range(T):
-            self.obs_normalizer.update(self._obs)
+            if self.update_obs_normalizer:
+                self.obs_normalizer.update(self._obs)
             obs_n = self.obs_normalizer(self._obs)
             with torch.no_grad():
                 dist = self.actor.distribution(obs_n)
@@ -281,7 +285,8 @@ class PPO:
         raw = self.rollouts.wait()
         behaviour = raw.pop("behaviour_normalizer")
         obs, next_obs = torch.as_tensor(raw["obs"]), torch.as_tensor(raw["next_obs"])
-        self.obs_normalizer.update(obs.reshape(-1, obs.shape[-1]))
+        if self.update_obs_normalizer:
+            self.obs_normalizer.update(obs.reshape(-1, obs.shape[-1]))
         if self.cfg.overlap_rollout and self.global_step + obs.shape[0] * obs.shape[1] < self.end_step:
             self.rollouts.start(self.actor, self.obs_normalizer)
         out = {k: torch.as_tensor(v) for k, v in raw.items() if isinstance(v, np.ndarray)}
