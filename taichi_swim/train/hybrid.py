@@ -36,7 +36,8 @@ class HybridConfig:
     log-std is also -2.5: larger exploration noise makes the humanoid tumble and undoes the pretraining)"""
     handover_freeze_normalizer: bool = False
     """keep the observation normaliser SHAC hands over as it is during PPO (PPO otherwise goes on updating it, which
-    changes the handed-over policy even before PPO's first update)"""
+    changes the handed-over policy even before PPO's first update); on HumanoidFloat (seed 2) ahead early (81 %
+    against 59 % head up at ~470k env steps), behind later (88.7 % best against 89.1 %): off by default (README)"""
     handover_critic: bool = False
     """start PPO from SHAC's critic (PPO's reward normalisation is then off so the critic's scale stays valid);
     off by default: on HumanoidFloat (seed 1) PPO's own fresh critic with reward normalisation reached 68.5 % head
