@@ -167,11 +167,16 @@ def test_hybrid_hands_over_actor_critic_and_normalizer_when_asked():
     assert np.isfinite(evaluate_policy(env, hybrid.actor, hybrid.obs_normalizer, 4)["return_mean"])
 
 
-def test_hybrid_by_default_gives_ppo_its_own_critic_and_reward_normalisation():
+def _toy_hybrid(factory=None, **hybrid_kwargs) -> Hybrid:
+    """Hybrid on the point mass: 16 envs, 2 SHAC windows of 16 steps, then 2 PPO rollouts of 16 steps."""
     env = gym.make_vec(toy_envs.POINT_MASS_ID, num_envs=16)
     shac_cfg = SHACConfig(num_envs=16, horizon=16, critic_iterations=4, seed=0)
     ppo_cfg = PPOConfig(num_envs=16, num_steps=16, num_env_steps=16 * 16 * 4, num_mini_batch=2, seed=0)
-    hybrid = Hybrid(env, shac_cfg, ppo_cfg, HybridConfig(pretrain_steps=16 * 16 * 2))
+    return Hybrid(env, shac_cfg, ppo_cfg, HybridConfig(pretrain_steps=16 * 16 * 2, **hybrid_kwargs), factory)
+
+
+def test_hybrid_by_default_gives_ppo_its_own_critic_and_reward_normalisation():
+    hybrid = _toy_hybrid()
     hybrid.shac.learn()
     shac = hybrid.shac
     hybrid.handover()
@@ -186,24 +191,21 @@ def test_hybrid_by_default_gives_ppo_its_own_critic_and_reward_normalisation():
 
 def test_hybrid_ppo_phase_runs_on_the_factory_env_and_closes_it():
     """``ppo_env_factory`` (the CLI's env workers) gives PPO its own env at the hand-over, once, and on resume."""
-    env = gym.make_vec(toy_envs.POINT_MASS_ID, num_envs=16)
     built = []
 
     def factory():
         built.append(gym.make_vec(toy_envs.POINT_MASS_ID, num_envs=16))
         return built[-1]
 
-    shac_cfg = SHACConfig(num_envs=16, horizon=16, critic_iterations=4, seed=0)
-    ppo_cfg = PPOConfig(num_envs=16, num_steps=16, num_env_steps=16 * 16 * 4, num_mini_batch=2, seed=0)
-    hybrid = Hybrid(env, shac_cfg, ppo_cfg, HybridConfig(pretrain_steps=16 * 16 * 2), factory)
+    hybrid = _toy_hybrid(factory)
     hybrid.shac.learn()
     assert built == []                    # the SHAC phase steps the differentiable env only
     hybrid.handover()
     hybrid.learn()
-    assert len(built) == 1 and hybrid.ppo.env is built[0] and hybrid.shac.env is env
+    assert len(built) == 1 and hybrid.ppo.env is built[0] and hybrid.shac.env is hybrid.env
     assert hybrid.global_step == 16 * 16 * 4
     state = hybrid.state_dict()
-    resumed = Hybrid(env, shac_cfg, ppo_cfg, HybridConfig(pretrain_steps=16 * 16 * 2), factory)
+    resumed = Hybrid(hybrid.env, hybrid.shac.cfg, hybrid.ppo_cfg, hybrid.cfg, factory)
     resumed.load_state_dict(state)
     assert len(built) == 2 and resumed.ppo.env is built[1] and resumed.global_step == hybrid.global_step
     hybrid.close()
@@ -212,10 +214,7 @@ def test_hybrid_ppo_phase_runs_on_the_factory_env_and_closes_it():
 
 @pytest.mark.parametrize("freeze", [False, True])
 def test_hybrid_freeze_normalizer_keeps_the_handed_over_statistics(freeze):
-    env = gym.make_vec(toy_envs.POINT_MASS_ID, num_envs=16)
-    shac_cfg = SHACConfig(num_envs=16, horizon=16, critic_iterations=4, seed=0)
-    ppo_cfg = PPOConfig(num_envs=16, num_steps=16, num_env_steps=16 * 16 * 4, num_mini_batch=2, seed=0)
-    hybrid = Hybrid(env, shac_cfg, ppo_cfg, HybridConfig(pretrain_steps=16 * 16 * 2, handover_freeze_normalizer=freeze))
+    hybrid = _toy_hybrid(handover_freeze_normalizer=freeze)
     hybrid.shac.learn()
     before = {k: v.clone() for k, v in hybrid.shac.obs_normalizer.state_dict().items()}
     hybrid.handover()

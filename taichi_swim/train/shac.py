@@ -62,7 +62,7 @@ class SHACConfig:
 
     horizon: int = 32
     """short horizon H: differentiable steps per window before the tape is cut (on HumanoidFloat, 200k env steps:
-    H = 16 reached 41 % head up, 32 69 %, 48 stayed under water: README)"""
+    H = 16 reached 41 % head up, 32 69 %; with 48 the training return was +6 against 32's +259: README)"""
     num_envs: int = 64
     """number of parallel environments (CLI: --num-processes)"""
     num_env_steps: int = 1_000_000
