@@ -150,6 +150,20 @@ def test_staggered_reset_spreads_the_first_time_outs_over_the_batch():
     env.close()
 
 
+def test_stagger_by_a_step_count_starts_episodes_at_its_multiples_also_for_diff_reset():
+    env = SwimVectorEnv(64, water="flat", episode_length=10)
+    env.reset(seed=0, options={"stagger": 4})
+    assert set(env.elapsed.tolist()) == {0, 4, 8}                 # the multiples of 4 below 10, all drawn
+    env.diff_reset(seed=0, options={"stagger": 4})
+    assert set(env.elapsed.tolist()) == {0, 4, 8}
+    env.diff_reset(seed=0)
+    assert np.all(env.elapsed == 0)
+    for bad in (-1, 2.5, "4"):
+        with pytest.raises(ValueError, match="'stagger' must be a bool or a step count"):
+            env.reset(options={"stagger": bad})
+    env.close()
+
+
 def test_invalid_actions_raise_or_are_zeroed_without_poisoning_state():
     env = SwimVectorEnv(N, water="flat")
     env.reset(seed=0)

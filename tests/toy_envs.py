@@ -96,7 +96,7 @@ class PointMassVecEnv(VectorEnv):
         return obs.numpy().copy(), reward.numpy().astype(np.float64), term.numpy(), trunc.numpy(), info
 
     # -- DifferentiableVectorEnv API (torch) -------------------------------------------------------------------
-    def diff_reset(self, seed: int | None = None) -> torch.Tensor:
+    def diff_reset(self, seed: int | None = None, options: dict | None = None) -> torch.Tensor:
         self._reset_all(seed)
         return self.pos.clone()
 

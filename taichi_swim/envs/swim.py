@@ -146,7 +146,9 @@ class SwimVectorEnv(VectorEnv):
     flagged (``info["blown_up"]``, ``terminated``). Autoreset is same-step: the returned observation of a
     finished env is its new episode's first; ``info["final_obs"]`` holds the last one.
     ``reset(options={"stagger": True})`` starts each env's first episode at a random elapsed step in
-    [0, episode_length), so that the batch's time-outs (truncations) are spread over time rather than all at once.
+    [0, episode_length), so that the batch's time-outs (truncations) are spread over time rather than all at once;
+    ``{"stagger": k}`` (an int) draws the elapsed steps from the multiples of k below episode_length.
+    ``diff_reset`` takes the same options.
     """
 
     metadata = {"render_modes": ["rgb_array"], "autoreset_mode": AutoresetMode.SAME_STEP, "render_fps": 48}
@@ -200,15 +202,26 @@ class SwimVectorEnv(VectorEnv):
             self.action_space.seed(seed)
             self.observation_space.seed(seed)
         self._reset_envs(np.arange(self.num_envs))
+        self._stagger(options)
+        obs, _ = self._observe()
+        self._last_obs = obs
+        return obs.astype(np.float32), {}
+
+    def _stagger(self, options: dict | None) -> None:
+        """Apply the reset options: {"stagger": True | k} sets each env's elapsed steps to a random multiple of k
+        (True: 1) below episode_length."""
         options = options or {}
         unknown = set(options) - {"stagger"}
         if unknown:
             raise ValueError(f"reset options: unknown {sorted(unknown)} (known: 'stagger')")
-        if options.get("stagger"):
-            self.elapsed[:] = self._rng.integers(0, self.config.episode_length, self.num_envs)
-        obs, _ = self._observe()
-        self._last_obs = obs
-        return obs.astype(np.float32), {}
+        stagger = options.get("stagger", False)
+        if isinstance(stagger, bool):
+            stagger = int(stagger)
+        if not isinstance(stagger, (int, np.integer)) or stagger < 0:
+            raise ValueError(f"reset option 'stagger' must be a bool or a step count >= 0, got {stagger!r}")
+        if stagger:
+            phases = -(-self.config.episode_length // stagger)  # multiples of stagger below episode_length
+            self.elapsed[:] = stagger * self._rng.integers(0, phases, self.num_envs)
 
     def _reset_envs(self, envs: np.ndarray) -> None:
         """Put the listed envs at the start pose with reset noise, still water, zero targets."""
@@ -362,12 +375,14 @@ class SwimVectorEnv(VectorEnv):
         obs, _ = self._observe()
         return state, torch.from_numpy(obs)
 
-    def diff_reset(self, seed: int | None = None) -> torch.Tensor:
-        """Start a differentiable rollout: all envs at the start pose; returns obs (N, obs_dim) float32."""
+    def diff_reset(self, seed: int | None = None, options: dict | None = None) -> torch.Tensor:
+        """Start a differentiable rollout: all envs at the start pose (``options`` as in ``reset``); returns obs
+        (N, obs_dim) float32."""
         self._diff_setup()
         if seed is not None:
             self._rng = np.random.default_rng(seed)
         state, obs = self._start_state_torch(np.arange(self.num_envs))
+        self._stagger(options)
         self._dstate = state
         self._dtargets = torch.zeros(self.num_envs, self.nj, dtype=self._stepper.dtype)
         return obs.float()

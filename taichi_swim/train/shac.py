@@ -34,13 +34,14 @@ class DifferentiableVectorEnv(Protocol):
     info)``; reward and obs carry autograd graphs back to the actions and, through the state, to earlier actions.
     Envs that finished are reset in the same call; ``info["final_obs"]`` (N, obs_dim) holds the pre-reset
     (differentiable) observation of those rows. ``detach()`` cuts the tape at the current state.
+    ``diff_reset(options={"stagger": k})`` starts the envs' first episodes at random elapsed steps, multiples of k.
     """
 
     num_envs: int
     single_observation_space: gym.spaces.Box
     single_action_space: gym.spaces.Box
 
-    def diff_reset(self, seed: int | None = None) -> torch.Tensor: ...
+    def diff_reset(self, seed: int | None = None, options: dict | None = None) -> torch.Tensor: ...
 
     def diff_step(self, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, dict]: ...
 
@@ -97,6 +98,11 @@ class SHACConfig:
     """gradient-norm clip of the actor"""
     critic_max_grad_norm: float = 1.0
     """gradient-norm clip of the critic"""
+    stagger_episodes: bool = True
+    """start the envs' first episodes at random elapsed steps that are multiples of the horizon (the env's reset
+    option 'stagger'): every window then mixes episode phases instead of all envs rising (or holding) together, and
+    the first episodes begin at a window's start. On HumanoidFloat (256k env steps) it gave 79.9 / 73.5 % head up
+    for seeds 1 / 2 against 77.8 / 46.8 % without, and a faster rise (README)"""
     exploration_std: float = 0.0
     """std of reparameterised Gaussian noise added to the mean action during rollouts (0 = deterministic)"""
     norm_obs: bool = True
@@ -211,7 +217,8 @@ class SHAC:
 
     def reset_env(self, seed: int | None) -> None:
         """Reset all envs and the per-episode bookkeeping."""
-        self._obs = self.env.diff_reset(seed=seed).detach()
+        options = {"stagger": self.cfg.horizon} if self.cfg.stagger_episodes else None
+        self._obs = self.env.diff_reset(seed=seed, options=options).detach()
         self._ep_return = np.zeros(self.num_envs)
         self._ep_length = np.zeros(self.num_envs, dtype=np.int64)
 
