@@ -3,6 +3,7 @@ import csv
 import json
 import os
 import shutil
+import signal
 import sys
 import types
 
@@ -13,11 +14,11 @@ import torch
 
 import toy_envs
 from taichi_swim.evaluate import main as evaluate_main
-from taichi_swim.train.__main__ import main
+from taichi_swim.train.__main__ import StopRequest, main
 from taichi_swim.train.checkpoint import (CheckpointError, CheckpointManager, load_checkpoint, make_payload,
                                           save_checkpoint, set_rng_state)
 from taichi_swim.train.config import build_parser
-from taichi_swim.train.logging_utils import record_video
+from taichi_swim.train.logging_utils import RunLogger, record_video
 from taichi_swim.train.ppo import PPO, PPOConfig
 
 torch.set_num_threads(1)
@@ -146,6 +147,40 @@ def test_resume_continues_from_latest_checkpoint(tmp_path, capsys, interrupted_a
     assert main(["--resume", "--save-dir", str(out), "--no-progress"]) == 0  # budget reached: nothing to do
     again = load_checkpoint(out / "final.pt")
     assert again["global_step"] == 768 and all(torch.equal(before[k], again["actor"][k]) for k in before)
+
+
+def test_sigterm_stops_at_the_iteration_end_with_a_checkpoint_and_resume_continues(tmp_path, monkeypatch):
+    out = tmp_path / "run"
+    log = RunLogger.log
+
+    def log_then_signal(self, metrics):
+        log(self, metrics)
+        if metrics["env_steps"] == 384:         # during PPO fine-tuning (SHAC: 256 steps)
+            os.kill(os.getpid(), signal.SIGTERM)
+    monkeypatch.setattr(RunLogger, "log", log_then_signal)
+    args = TINY + ["--save-dir", str(out), "--pretrain-steps", "256", "--checkpoint-every", "0", "--num-env-steps", "768"]
+    assert main(args) == 128 + signal.SIGTERM
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL        # the handler is removed again
+    assert load_checkpoint(out / "latest.pt")["global_step"] == 384 and not (out / "final.pt").exists()
+    assert f"SIGTERM at step 384: saved {out / 'latest.pt'}" in (out / "console_output.log").read_text()
+    monkeypatch.setattr(RunLogger, "log", log)
+    assert main(["--resume", "--save-dir", str(out), "--no-progress"]) == 0
+    assert _csv_steps(out / "progress.csv") == [128, 256, 384, 512, 640, 768]
+    assert load_checkpoint(out / "final.pt")["global_step"] == 768
+
+
+def test_a_second_signal_stops_at_once_and_an_ignored_sigint_stays_ignored():
+    with StopRequest() as stop:
+        os.kill(os.getpid(), signal.SIGINT)
+        assert stop.signum == signal.SIGINT
+        with pytest.raises(KeyboardInterrupt):
+            os.kill(os.getpid(), signal.SIGINT)
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        with StopRequest():
+            assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def test_bad_settings_fail_before_running(tmp_path, capsys):

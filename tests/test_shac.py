@@ -36,6 +36,16 @@ def test_shac_learns_point_mass():
     assert after > -1.5  # optimum about -0.6
 
 
+@pytest.mark.parametrize("stagger", [True, False])
+def test_shac_staggers_first_episodes_at_multiples_of_the_horizon(stagger):
+    env = toy_envs.PointMassVecEnv(num_envs=64, max_episode_steps=20)
+    shac = SHAC(env, SHACConfig(num_envs=64, horizon=4, num_env_steps=64 * 4, stagger_episodes=stagger))
+    start = env.t.clone()
+    assert set(start.tolist()) == ({0, 4, 8, 12, 16} if stagger else {0})
+    metrics = shac.train_iteration()            # the envs that started at 16 time out at the window's end
+    assert (env.t[start == 16] == 0).all() and metrics["episodes"] >= int((start == 16).sum())
+
+
 @pytest.mark.parametrize("episode_steps, horizon", [(20, 1), (1, 2)])
 def test_actor_loss_gradient_matches_hand_and_finite_difference(episode_steps, horizon):
     """Linear actor a = W p + b and linear critic V = w.p + c on the point mass p' = p + 0.2 a.

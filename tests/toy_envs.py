@@ -97,7 +97,11 @@ class PointMassVecEnv(VectorEnv):
 
     # -- DifferentiableVectorEnv API (torch) -------------------------------------------------------------------
     def diff_reset(self, seed: int | None = None, options: dict | None = None) -> torch.Tensor:
+        """``options={"stagger": k}``: elapsed steps start at random multiples of k below the episode length."""
         self._reset_all(seed)
+        k = int((options or {}).get("stagger", 0))
+        if k:
+            self.t = k * torch.randint(0, -(-self.max_episode_steps // k), (self.num_envs,), generator=self.gen)
         return self.pos.clone()
 
     def diff_step(self, actions: torch.Tensor):

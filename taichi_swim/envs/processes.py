@@ -36,7 +36,8 @@ def _worker(conn, num_envs: int, kwargs: dict, arch: str, precision: str) -> Non
 
     'run' calls ``fn(env, store, arg)`` for a payload ``(fn, arg)``; ``store`` is a dict that persists between
     runs (a policy copy, the current observation ...)."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)        # Ctrl-C is the parent's to handle; it closes us
+    for sig in (signal.SIGINT, signal.SIGTERM):         # Ctrl-C and SIGTERM are the parent's to handle; it closes us
+        signal.signal(sig, signal.SIG_IGN)
     try:
         import torch
 
@@ -48,6 +49,15 @@ def _worker(conn, num_envs: int, kwargs: dict, arch: str, precision: str) -> Non
         conn.send(("error", (exc, traceback.format_exc())))
         conn.close()
         return
+    try:
+        _serve(conn, env)
+    except (BrokenPipeError, ConnectionResetError):     # the parent is gone while we answered
+        pass
+    conn.close()
+
+
+def _serve(conn, env) -> None:
+    """Answer the parent's messages until 'close' or until the parent is gone."""
     store: dict = {}
     while True:
         try:
@@ -71,9 +81,10 @@ def _worker(conn, num_envs: int, kwargs: dict, arch: str, precision: str) -> Non
             else:
                 raise ValueError(f"unknown worker command {command!r}")
             conn.send(("ok", result))
+        except (BrokenPipeError, ConnectionResetError):
+            raise
         except Exception as exc:
             conn.send(("error", (exc, traceback.format_exc())))
-    conn.close()
 
 
 def merge_infos(infos: list[dict], sizes: list[int]) -> dict:

@@ -3,12 +3,15 @@
 Runs with no arguments (hybrid: SHAC, then PPO; torque control; on ``taichi_swim/HumanoidFloat-v0``); ``--help``
 lists every setting. Writes to ``--save-dir``: ``ckpt_{iter:06d}.pt``, ``latest.pt``, ``final.pt``,
 ``console_output.log``, ``progress.csv``, ``tb/`` and ``learning_curve.png``; ends with a deterministic evaluation
-of the final policy.
+of the final policy. Ctrl-C or SIGTERM stops it at the end of the current iteration with a checkpoint (``latest.pt``,
+for ``--resume``; a second one stops at once) and exit status 130 or 143.
 """
 from __future__ import annotations
 
 import dataclasses
+import signal
 import sys
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -45,6 +48,46 @@ def build_trainer(settings: Settings, env):
     return Hybrid(env, settings.shac, settings.ppo, settings.hybrid, ppo_env_factory)
 
 
+class StopRequest:
+    """Context manager turning SIGINT and SIGTERM into a request to stop at the end of the current iteration.
+
+    ``signum`` is the first signal received (None before); a second one raises ``KeyboardInterrupt`` at once.
+    Installed only in the main thread; a SIGINT that is ignored on entry (a shell's background job) stays ignored.
+    """
+
+    def __init__(self):
+        self.signum = None
+        self._previous = {}
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                if sig == signal.SIGINT and signal.getsignal(sig) is signal.SIG_IGN:
+                    continue
+                self._previous[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum, _frame):
+        if self.signum is not None:
+            raise KeyboardInterrupt
+        self.signum = signum
+        print(f"\n{signal.Signals(signum).name}: stopping at the end of this iteration with a checkpoint "
+              "(send it again to stop at once)", file=sys.stderr, flush=True)
+
+    def __exit__(self, *exc):
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+        self._previous = {}
+
+
+class TrainingStopped(Exception):
+    """Training stopped on a signal after saving ``latest.pt``; ``signum`` is the signal."""
+
+    def __init__(self, signum: int, step: int, path: Path):
+        super().__init__(f"{signal.Signals(signum).name} at step {step}: saved {path}; continue with --resume")
+        self.signum = signum
+
+
 def make_policy(actor, obs_normalizer, action_space):
     """Deterministic numpy policy ``obs (N, obs_dim) -> actions (N, act_dim)`` clipped to ``action_space``."""
     def policy(obs):
@@ -70,7 +113,9 @@ def init_taichi(precision: str | None, threads: int | None, default_threads: int
 
 
 def train(settings: Settings) -> dict:
-    """Run training as configured; returns the final deterministic evaluation (empty if ``eval_episodes`` is 0)."""
+    """Run training as configured; returns the final deterministic evaluation (empty if ``eval_episodes`` is 0).
+
+    Raises ``TrainingStopped`` (after saving ``latest.pt``) when SIGINT or SIGTERM asked it to stop."""
     run = settings.run
     torch.set_num_threads(run.threads or 1)
     # SHAC's differentiable kernels run their loops on the calling thread; a thread pool only adds hand-offs
@@ -80,6 +125,14 @@ def train(settings: Settings) -> dict:
     else:   # SHAC steps the differentiable env in this process; the hybrid's PPO phase may get its own env
         num_envs = settings.hybrid.pretrain_num_envs if run.algo == "hybrid" else None
         env = make_env(run.env_name, num_envs or settings.ppo.num_envs, settings.env_kwargs)
+    try:
+        return _train(settings, env)
+    finally:
+        env.close()
+
+
+def _train(settings: Settings, env) -> dict:
+    run = settings.run
     trainer = build_trainer(settings, env)
     ckpts = CheckpointManager(run.save_dir)
     resumed_from = None
@@ -101,15 +154,22 @@ def train(settings: Settings) -> dict:
         def callback(_phase_trainer, metrics):
             logger.log(metrics)
             it = trainer.iteration
-            if run.checkpoint_every and it % run.checkpoint_every == 0:
+            if (run.checkpoint_every and it % run.checkpoint_every == 0) or stop.signum is not None:
                 ckpts.save(trainer, settings.flat)
+                if stop.signum is not None:
+                    raise TrainingStopped(stop.signum, trainer.global_step, ckpts.latest)
             if run.video_every and it % run.video_every == 0:
                 record_video(run.env_name, settings.env_kwargs,
                              make_policy(trainer.actor, trainer.obs_normalizer, env.single_action_space),
                              Path(run.save_dir) / "videos" / f"iter_{it:06d}.mp4")
 
         try:
-            trainer.learn(callback)
+            with StopRequest() as stop:
+                trainer.learn(callback)
+        except TrainingStopped as exc:
+            logger.print(str(exc))
+            logger.print(f"learning curve: {logger.plot()}")
+            raise
         finally:
             if isinstance(trainer, Hybrid):
                 trainer.close()
@@ -120,7 +180,6 @@ def train(settings: Settings) -> dict:
                                      deterministic=True, seed=settings.ppo.seed + 10_000)
             logger.print("deterministic evaluation: " + format_evaluation(result))
         logger.print(f"learning curve: {logger.plot()}")
-    env.close()
     return result
 
 
@@ -131,6 +190,8 @@ def main(argv=None) -> int:
     except (ConfigError, CheckpointError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except TrainingStopped as exc:
+        return 128 + exc.signum
     return 0
 
 

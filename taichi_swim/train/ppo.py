@@ -82,8 +82,8 @@ class PPOConfig:
     stagger_episodes: bool = True
     """start the envs' first episodes at random elapsed steps (the env's reset option 'stagger', ignored by envs
     without it), so that time-outs and episode phases are spread over the batch instead of all envs being at the
-    same step of their episodes in every rollout (SHAC: multiples of the horizon, so that episodes begin at a
-    window's start)"""
+    same step of their episodes in every rollout (SHAC, off by default: multiples of the horizon, so that the first
+    episodes begin at a window's start)"""
     rollout_in_workers: bool = True
     """with an env split over worker processes (taichi_swim envs with --env-workers > 1), each worker samples the
     actions of its own envs for the whole rollout, so the parent exchanges one message per rollout instead of one

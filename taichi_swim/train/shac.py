@@ -98,11 +98,12 @@ class SHACConfig:
     """gradient-norm clip of the actor"""
     critic_max_grad_norm: float = 1.0
     """gradient-norm clip of the critic"""
-    stagger_episodes: bool = True
+    stagger_episodes: bool = False
     """start the envs' first episodes at random elapsed steps that are multiples of the horizon (the env's reset
-    option 'stagger'): every window then mixes episode phases instead of all envs rising (or holding) together, and
-    the first episodes begin at a window's start. On HumanoidFloat (256k env steps) it gave 79.9 / 73.5 % head up
-    for seeds 1 / 2 against 77.8 / 46.8 % without, and a faster rise (README)"""
+    option 'stagger'): every window then mixes episode phases instead of all envs rising (or holding) together.
+    On HumanoidFloat SHAC alone then learned a faster rise (head out at 0.54-0.71 s against 1.04-1.58 s at 256k
+    env steps, 79.9 / 73.5 % head up for seeds 1 / 2 against 77.8 / 46.8 %), but its hold was weaker and the
+    hybrid's PPO phase did not repair it for seed 2 (56.5 % after 15 min against 89.1 %): off by default (README)"""
     exploration_std: float = 0.0
     """std of reparameterised Gaussian noise added to the mean action during rollouts (0 = deterministic)"""
     norm_obs: bool = True
