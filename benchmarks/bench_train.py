@@ -4,9 +4,10 @@ Each (seed, algo) run is a subprocess ``python -m taichi_swim.train --algo A --s
 defaults (control mode, water, number of envs, PPO hyperparameters) unless flags here or ``--train-args`` override
 them; runs go one after the other. The budget clock is the CLI's own ``wall_time`` (it starts when the run opens
 ``progress.csv``, after env construction and kernel compilation). When ``--minutes`` are up the run gets SIGINT
-(the CLI then stops at the end of its iteration with a checkpoint), then SIGTERM, then SIGKILL. A run that is still going ``--minutes`` + 10 min after its launch is killed as a
-time-out. The step budget (``--num-env-steps``, which also sets the length of the linear learning-rate decay) is
-the CLI's default unless given; a run that gets through it before the wall clock ends by itself and writes
+(the CLI then stops at the end of its iteration with a checkpoint), then SIGTERM, then SIGKILL. A run that is
+still going ``--minutes`` + 10 min after its launch is killed as a time-out. The step budget
+(``--num-env-steps``, which also sets the length of the linear learning-rate decay) is the CLI's default unless
+given; a run that gets through it before the wall clock ends by itself and writes
 ``final.pt``. ``--checkpoint-every`` is sized from
 ``--est-fps`` to give about ``--evaluations`` periodic checkpoints. After each run every ``ckpt_*.pt`` (and
 ``final.pt`` if the run ended by itself) is evaluated deterministically in this process with ``evaluate_policy``

@@ -158,7 +158,8 @@ def test_sigterm_stops_at_the_iteration_end_with_a_checkpoint_and_resume_continu
         if metrics["env_steps"] == 384:         # during PPO fine-tuning (SHAC: 256 steps)
             os.kill(os.getpid(), signal.SIGTERM)
     monkeypatch.setattr(RunLogger, "log", log_then_signal)
-    args = TINY + ["--save-dir", str(out), "--pretrain-steps", "256", "--checkpoint-every", "0", "--num-env-steps", "768"]
+    args = TINY + ["--save-dir", str(out), "--pretrain-steps", "256", "--checkpoint-every", "0",
+                   "--num-env-steps", "768"]
     assert main(args) == 128 + signal.SIGTERM
     assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL        # the handler is removed again
     assert load_checkpoint(out / "latest.pt")["global_step"] == 384 and not (out / "final.pt").exists()
