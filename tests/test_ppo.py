@@ -7,7 +7,7 @@ from gymnasium.vector import AutoresetMode
 
 import toy_envs
 from taichi_swim.evaluate import evaluate_policy
-from taichi_swim.train.ppo import PPO, PPOConfig, compute_gae, ppo_policy_loss, ppo_value_loss
+from taichi_swim.train.ppo import PPO, PPOConfig, approx_kl, compute_gae, ppo_policy_loss, ppo_value_loss
 from taichi_swim.train.rollout import successor_obs
 
 torch.set_num_threads(1)
@@ -91,6 +91,15 @@ def test_policy_loss_hand_values():
     torch.testing.assert_close(new_logp.grad, -torch.tensor([0.0, 0.5, -2.2, 0.0]) / 4)
 
 
+def test_approx_kl_hand_values_and_against_the_exact_kl():
+    # (r - 1) - log r for r = 1 and 2: 0 and 1 - log 2
+    assert approx_kl(torch.log(torch.tensor([1.0, 2.0]))).item() == pytest.approx((1 - np.log(2)) / 2)
+    # sampled from the old policy N(0, 1), the estimator is unbiased for KL(old || new), new = N(0.3, 1): 0.045
+    x = torch.randn(400_000, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    old, new = torch.distributions.Normal(0.0, 1.0), torch.distributions.Normal(0.3, 1.0)
+    assert approx_kl(new.log_prob(x) - old.log_prob(x)).item() == pytest.approx(0.045, rel=0.02)
+
+
 def test_value_loss_hand_values():
     new_v, old_v, ret = torch.tensor([1.0, 2.0, 0.0]), torch.tensor([0.5, 1.0, 0.0]), torch.tensor([1.2, 0.0, 1.0])
     # clipped predictions 0.7, 1.2, 0.0 -> squared errors max(0.04, 0.25), max(4, 1.44), max(1, 1)
@@ -133,3 +142,14 @@ def test_ppo_learns_point_mass():
     assert before < -8.0
     assert after["return_mean"] > -1.5, after  # optimum about -0.6
     assert 0 <= after["head_above_water"] <= 1 and "forward_velocity" in after
+
+
+def test_target_kl_stops_the_epochs_early():
+    env = gym.make_vec(toy_envs.POINT_MASS_ID, num_envs=8)
+    cfg = dict(num_envs=8, num_steps=16, num_env_steps=8 * 16, num_mini_batch=2, ppo_epoch=10, seed=0, log_std_init=0.0)
+    full = PPO(env, PPOConfig(**cfg)).train_iteration()
+    assert full["epochs"] == 10 and full["update_kl"] > 0
+    early = PPO(env, PPOConfig(**cfg, target_kl=full["update_kl"] / 4)).train_iteration()
+    assert 1 <= early["epochs"] < 10 and early["update_kl"] < full["update_kl"]
+    with pytest.raises(ValueError, match="target_kl"):
+        PPOConfig(target_kl=0.0)

@@ -59,6 +59,10 @@ class PPOConfig:
     """discount factor"""
     gae_lambda: float = 0.95
     """GAE lambda"""
+    target_kl: float | None = None
+    """stop an update's epochs early once the policy has moved this far in it: the mean approximate KL divergence
+    of an epoch's minibatches from the policy at the update's start (logged as update_kl; unset: always run
+    ppo_epoch epochs)"""
     max_grad_norm: float = 0.5
     """global gradient-norm clip of actor and critic together"""
     norm_adv: bool = True
@@ -100,6 +104,7 @@ class PPOConfig:
             require(name, getattr(self, name), getattr(self, name) > 0, "must be a positive integer")
         for name in ("lr", "clip_param", "max_grad_norm", "adam_eps"):
             require(name, getattr(self, name), getattr(self, name) > 0, "must be > 0")
+        require("target_kl", self.target_kl, self.target_kl is None or self.target_kl > 0, "must be > 0 or unset")
         for name in ("entropy_coef", "value_loss_coef"):
             require(name, getattr(self, name), getattr(self, name) >= 0, "must be >= 0")
         for name in ("gamma", "gae_lambda"):
@@ -156,9 +161,15 @@ def ppo_value_loss(new_v: torch.Tensor, old_v: torch.Tensor, returns: torch.Tens
     return 0.5 * err.mean()
 
 
+def approx_kl(log_ratio: torch.Tensor) -> torch.Tensor:
+    """Approximate KL divergence ``mean((ratio - 1) - log ratio)`` of the new policy from the old, from the log
+    ratios ``new_logp - old_logp`` of actions sampled by the old policy (low-variance, non-negative estimator)."""
+    return (log_ratio.exp() - 1 - log_ratio).mean()
+
+
 # ------------------------------------------------------------------------------------------------------ agent
-MINIBATCH_KEYS = ("obs", "actions", "logp", "advantages", "returns", "values")
-UPDATE_STATS = ("policy_loss", "value_loss", "entropy", "approx_kl", "clipfrac", "grad_norm")
+MINIBATCH_KEYS = ("obs", "actions", "logp", "start_logp", "advantages", "returns", "values")
+UPDATE_STATS = ("policy_loss", "value_loss", "entropy", "approx_kl", "update_kl", "clipfrac", "grad_norm")
 """Per-minibatch statistics of ``PPO.update``, averaged over the update."""
 
 
@@ -300,15 +311,20 @@ class PPO:
         """``ppo_epoch`` epochs of minibatch updates on the valid transitions of a rollout; returns mean losses."""
         cfg = self.cfg
         valid = buf["valid"].reshape(-1)
-        b = {k: buf[k].reshape(-1, *buf[k].shape[2:])[valid] for k in MINIBATCH_KEYS}
+        b = {k: buf[k].reshape(-1, *buf[k].shape[2:])[valid] for k in MINIBATCH_KEYS if k != "start_logp"}
+        with torch.no_grad():   # this update's starting policy, which may differ from the one that collected the data
+            b["start_logp"] = self.actor.log_prob(b["obs"], b["actions"])[0]
         n = b["obs"].shape[0]
         params = [*self.actor.parameters(), *self.critic.parameters()]
         batches = min(cfg.num_mini_batch, n)
-        stats = torch.zeros(cfg.ppo_epoch * batches, len(UPDATE_STATS))   # read once at the end: no sync per step
+        stats = torch.zeros(cfg.ppo_epoch * batches, len(UPDATE_STATS))   # read once per epoch: no sync per step
+        kl_column = UPDATE_STATS.index("update_kl")
+        epochs = 0
         for epoch in range(cfg.ppo_epoch):
+            epochs += 1
             perm = torch.randperm(n)       # shuffled once per epoch: minibatches are then contiguous views
             minibatches = zip(*(b[key][perm].tensor_split(batches) for key in MINIBATCH_KEYS))
-            for k, (obs, actions, old_logp, adv, returns, old_values) in enumerate(minibatches):
+            for k, (obs, actions, old_logp, start_logp, adv, returns, old_values) in enumerate(minibatches):
                 new_logp, entropy = self.actor.log_prob(obs, actions)
                 if cfg.norm_adv and adv.numel() > 1:
                     adv = (adv - adv.mean()) / (adv.std() + 1e-8)
@@ -324,9 +340,12 @@ class PPO:
                     log_ratio = new_logp - old_logp
                     ratio = log_ratio.exp()
                     stats[epoch * batches + k] = torch.stack([
-                        pg_loss, v_loss, entropy, ((ratio - 1) - log_ratio).mean(),
-                        ((ratio - 1).abs() > cfg.clip_param).float().mean(), grad_norm])
-        out = dict(zip(UPDATE_STATS, stats.mean(0).tolist()))
+                        pg_loss, v_loss, entropy, approx_kl(log_ratio),
+                        approx_kl(new_logp - start_logp), ((ratio - 1).abs() > cfg.clip_param).float().mean(),
+                        grad_norm])
+            if cfg.target_kl is not None and stats[epoch * batches:epochs * batches, kl_column].mean() > cfg.target_kl:
+                break
+        out = dict(zip(UPDATE_STATS, stats[:epochs * batches].mean(0).tolist()), epochs=epochs)
         var_ret = b["returns"].var().item()
         out["explained_variance"] = float("nan") if var_ret == 0 else 1 - (b["returns"] - b["values"]).var().item() / var_ret
         return out
