@@ -4,6 +4,8 @@ Every field of ``RunConfig``, ``PPOConfig``, ``SHACConfig`` and ``HybridConfig``
 is the field's docstring (read with ``ast`` from the source). A name shared by several dataclasses (``num_envs``,
 ``seed``, ``gamma`` ...) sets all of them. ``--config FILE`` (JSON or TOML) takes the same keys (dashes or
 underscores, aliases such as ``num_processes``). Precedence: defaults < resumed checkpoint's config < file < flags.
+Checkpoints store the settings flat (``Settings.flat``); a shared key whose sections hold different values is also
+stored per section as ``section.key``, which a file or flag giving the key overrides.
 """
 from __future__ import annotations
 
@@ -274,17 +276,53 @@ def resolve(values: dict, resume: bool = False) -> Settings:
     for section, cls in SECTIONS.items():
         names = {f.name for f in dataclasses.fields(cls)}
         try:
-            sections[section] = cls(**{k: v for k, v in values.items() if k in names})
+            sections[section] = cls(**section_values(values, section, names))
         except (TypeError, ValueError) as exc:
             raise ConfigError(f"invalid setting: {exc}") from exc
     run, ppo, shac, hybrid = sections["run"], sections["ppo"], sections["shac"], sections["hybrid"]
     if run.algo == "hybrid" and hybrid.pretrain_steps > ppo.num_env_steps:
         raise ConfigError(f"invalid setting: pretrain_steps ({hybrid.pretrain_steps}) must be <= num_env_steps "
                           f"({ppo.num_env_steps}) for algo hybrid")
+    return Settings(run, ppo, shac, hybrid, flatten(sections, run.algo), resume)
+
+
+def flatten(sections: dict, algo: str) -> dict:
+    """Every key -> value. A key whose sections hold different values (``num_env_steps``, ``stagger_episodes`` by
+    default) gets the value of the algo's main section (shac for grad, else ppo), and each section's own value
+    under ``section.key``, so that a resumed run gets back exactly the settings of every section."""
+    main = "shac" if algo == "grad" else "ppo"
+    per_key: dict[str, dict] = {}
+    for name, section in sections.items():
+        for f in dataclasses.fields(section):
+            per_key.setdefault(f.name, {})[name] = getattr(section, f.name)
     flat = {}
-    for section in sections.values():
-        flat.update({f.name: getattr(section, f.name) for f in dataclasses.fields(section)})
-    return Settings(run, ppo, shac, hybrid, flat, resume)
+    for key, by_section in per_key.items():
+        values = list(by_section.values())
+        if all(v == values[0] for v in values):
+            flat[key] = values[0]
+        else:
+            flat[key] = by_section.get(main, values[0])
+            flat.update({f"{name}.{key}": v for name, v in by_section.items()})
+    return flat
+
+
+def section_values(values: dict, section: str, names: set[str]) -> dict:
+    """The keys of ``values`` that set ``section``'s fields ``names``: plain keys, then ``section.key`` ones."""
+    out = {k: v for k, v in values.items() if k in names}
+    out.update({k.split(".", 1)[1]: v for k, v in values.items() if k.startswith(section + ".")
+                and k.split(".", 1)[1] in names})
+    return out
+
+
+def saved_values(config: dict, where: str) -> dict:
+    """Checked values of a checkpoint's flat ``config``, ``section.key`` entries included (unknown keys ignored)."""
+    known = options()
+    out = {}
+    for key, value in config.items():
+        section, _, name = key.rpartition(".")
+        if name in known and (not section or section in known[name].sections):
+            out[key] = coerce(name, value, known[name].type, where)
+    return out
 
 
 def settings_from_saved(config: dict) -> Settings:
@@ -292,9 +330,7 @@ def settings_from_saved(config: dict) -> Settings:
 
     A saved ``using_torque_ctrl`` of None stays None (the env's default control mode): runs made before
     ``TORQUE_CONTROL_BY_DEFAULT`` stored None for the position-controlled default; newer runs store 0 or 1."""
-    known = options()
-    values = {k: coerce(k, v, known[k].type, "checkpoint config") for k, v in config.items() if k in known}
-    settings = resolve(values)
+    settings = resolve(saved_values(config, "checkpoint config"))
     if "using_torque_ctrl" in config and config["using_torque_ctrl"] is None:
         settings.run.using_torque_ctrl = None
     return settings
@@ -311,11 +347,10 @@ def parse_args(argv=None) -> Settings:
     if resume:
         save_dir = explicit.get("save_dir", file_values.get("save_dir", RunConfig.save_dir))
         saved = load_checkpoint(CheckpointManager(save_dir).latest)["config"]
-        known = options()
-        values.update({k: coerce(k, v, known[k].type, "resumed checkpoint config")
-                       for k, v in saved.items() if k in known})
-    values.update(file_values)
-    values.update(explicit)
+        values.update(saved_values(saved, "resumed checkpoint config"))
+    given = {**file_values, **explicit}
+    values = {k: v for k, v in values.items() if k.rpartition(".")[2] not in given}  # a given key sets every section
+    values.update(given)
     return resolve(values, resume)
 
 
