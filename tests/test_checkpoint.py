@@ -171,13 +171,15 @@ def test_sigterm_stops_at_the_iteration_end_with_a_checkpoint_and_resume_continu
 
 
 def test_a_second_signal_stops_at_once_and_an_ignored_sigint_stays_ignored():
-    with StopRequest() as stop:
-        os.kill(os.getpid(), signal.SIGINT)
-        assert stop.signum == signal.SIGINT
-        with pytest.raises(KeyboardInterrupt):
-            os.kill(os.getpid(), signal.SIGINT)
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # Python's own SIGINT handler first: a test process started as a shell's background job inherits SIGINT ignored
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
+        with StopRequest() as stop:
+            os.kill(os.getpid(), signal.SIGINT)
+            assert stop.signum == signal.SIGINT
+            with pytest.raises(KeyboardInterrupt):
+                os.kill(os.getpid(), signal.SIGINT)
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
         with StopRequest():
             assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
     finally:
