@@ -36,6 +36,19 @@ def test_shac_learns_point_mass():
     assert after > -1.5  # optimum about -0.6
 
 
+@pytest.mark.parametrize("decay_steps, expected", [(None, [1.0, 0.5]), (8 * 4 * 4, [1.0, 0.75]), (8 * 4, [1.0, 0.0])])
+def test_learning_rate_decays_over_lr_decay_steps(decay_steps, expected):
+    """Two windows of 32 env steps in a 64-step run: the rates fall to 0 over num_env_steps or lr_decay_steps."""
+    env = toy_envs.PointMassVecEnv(num_envs=8, max_episode_steps=20)
+    shac = SHAC(env, SHACConfig(num_envs=8, horizon=4, num_env_steps=8 * 4 * 2, actor_lr=1e-3, critic_lr=2e-3,
+                                lr_decay_steps=decay_steps))
+    rates = [shac.train_iteration()["lr"] for _ in range(2)]
+    np.testing.assert_allclose(rates, [1e-3 * f for f in expected])
+    assert shac.critic_optimizer.param_groups[0]["lr"] == pytest.approx(2e-3 * expected[1])
+    with pytest.raises(ValueError, match="lr_decay_steps"):
+        SHACConfig(lr_decay_steps=0)
+
+
 @pytest.mark.parametrize("stagger", [True, False])
 def test_shac_staggers_first_episodes_at_multiples_of_the_horizon(stagger):
     env = toy_envs.PointMassVecEnv(num_envs=64, max_episode_steps=20)

@@ -73,7 +73,12 @@ class SHACConfig:
     critic_lr: float = 2e-3
     """Adam learning rate of the critic"""
     use_linear_lr_decay: bool = True
-    """decay both learning rates linearly to 0 over num_env_steps"""
+    """decay both learning rates linearly to 0 over num_env_steps (or lr_decay_steps)"""
+    lr_decay_steps: int | None = None
+    """env steps over which the linear decay reaches 0 (unset: num_env_steps, which for --algo hybrid is
+    --pretrain-steps); a longer schedule hands over to PPO with the learning rates still above 0: on HumanoidFloat
+    (seed 2, staggered, noise 0.1) SHAC on a 512k schedule had 89.8 % head up at 358k, and PPO from there 90.7 % at
+    522k env steps (README)"""
     adam_betas: tuple[float, ...] = (0.7, 0.95)
     """Adam betas of actor and critic"""
     critic_iterations: int = 16
@@ -126,6 +131,8 @@ class SHACConfig:
             require(name, getattr(self, name), 0 <= getattr(self, name) <= 1, "must be in [0, 1]")
         require("target_tau", self.target_tau, 0 < self.target_tau <= 1, "must be in (0, 1]")
         require("exploration_std", self.exploration_std, self.exploration_std >= 0, "must be >= 0")
+        require("lr_decay_steps", self.lr_decay_steps, self.lr_decay_steps is None or self.lr_decay_steps >= 1,
+                "must be a positive integer or unset")
         require("adam_betas", self.adam_betas, len(self.adam_betas) == 2 and all(0 <= b < 1 for b in self.adam_betas),
                "must be two numbers in [0, 1)")
         self.adam_betas = tuple(float(b) for b in self.adam_betas)
@@ -244,7 +251,8 @@ class SHAC:
         """One window: actor step on the analytic gradient, critic fit, target update, ``env.detach()``."""
         cfg = self.cfg
         t0 = time.perf_counter()
-        frac = 1.0 - (self.global_step - self.start_step) / cfg.num_env_steps if cfg.use_linear_lr_decay else 1.0
+        decay_steps = cfg.lr_decay_steps or cfg.num_env_steps
+        frac = max(1.0 - (self.global_step - self.start_step) / decay_steps, 0.0) if cfg.use_linear_lr_decay else 1.0
         for opt, lr in ((self.actor_optimizer, cfg.actor_lr), (self.critic_optimizer, cfg.critic_lr)):
             for group in opt.param_groups:
                 group["lr"] = lr * frac
