@@ -36,9 +36,10 @@ def test_shac_learns_point_mass():
     assert after > -1.5  # optimum about -0.6
 
 
-@pytest.mark.parametrize("decay_steps, expected", [(None, [1.0, 0.5]), (8 * 4 * 4, [1.0, 0.75]), (8 * 4, [1.0, 0.0])])
+@pytest.mark.parametrize("decay_steps, expected", [(None, [1.0, 0.5]), (8 * 4 * 4, [1.0, 0.75]), (8 * 2, [1.0, 0.0])])
 def test_learning_rate_decays_over_lr_decay_steps(decay_steps, expected):
-    """Two windows of 32 env steps in a 64-step run: the rates fall to 0 over num_env_steps or lr_decay_steps."""
+    """Two windows of 32 env steps in a 64-step run: the rates fall to 0 over num_env_steps or lr_decay_steps,
+    and stay at 0 past a schedule shorter than the run."""
     env = toy_envs.PointMassVecEnv(num_envs=8, max_episode_steps=20)
     shac = SHAC(env, SHACConfig(num_envs=8, horizon=4, num_env_steps=8 * 4 * 2, actor_lr=1e-3, critic_lr=2e-3,
                                 lr_decay_steps=decay_steps))

@@ -317,7 +317,7 @@ class PPO:
         n = b["obs"].shape[0]
         params = [*self.actor.parameters(), *self.critic.parameters()]
         batches = min(cfg.num_mini_batch, n)
-        stats = torch.zeros(cfg.ppo_epoch * batches, len(UPDATE_STATS))   # read once per epoch: no sync per step
+        stats = torch.zeros(cfg.ppo_epoch * batches, len(UPDATE_STATS))   # read at most once per epoch: no sync per step
         kl_column = UPDATE_STATS.index("update_kl")
         epochs = 0
         for epoch in range(cfg.ppo_epoch):
