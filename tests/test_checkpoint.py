@@ -281,22 +281,20 @@ def test_hybrid_pretrains_on_its_own_number_of_envs_then_ppo_on_num_envs(tmp_pat
     with open(out / "progress.csv", newline="") as f:
         rows = [(r["algo"], int(r["env_steps"])) for r in csv.DictReader(f)]
     assert rows == [("shac", 64), ("shac", 128), ("ppo", 256), ("ppo", 384)]
-    assert "num_envs 8, SHAC phase 4 in-process" in (out / "console_output.log").read_text()
+    assert "num_envs 8, SHAC phase 4 envs" in (out / "console_output.log").read_text()
     resumed = main(TINY + ["--save-dir", str(out), "--num-env-steps", "512", "--pretrain-steps", "128",
                            "--pretrain-num-envs", "4", "--eval-episodes", "0", "--resume"])
     assert resumed == 0 and load_checkpoint(out / "final.pt")["global_step"] == 512
 
 
-def test_env_workers_default_to_the_cores_for_ppo_and_hybrid_and_are_refused_where_the_step_is_in_process():
+def test_env_workers_default_to_the_cores_for_taichi_swim_envs_and_are_refused_for_others():
     import os
 
     from taichi_swim.train.config import ConfigError, parse_args
 
-    assert parse_args([]).run.env_workers == (os.cpu_count() or 1)
-    assert parse_args(["--algo", "hybrid"]).run.env_workers == (os.cpu_count() or 1)   # its PPO phase
-    assert parse_args(["--algo", "grad"]).run.env_workers == 1
+    for algo in ("ppo", "grad", "hybrid"):      # SHAC runs its windows in the workers too
+        assert parse_args(["--algo", algo]).run.env_workers == (os.cpu_count() or 1)
+    assert parse_args(["--algo", "grad", "--env-workers", "1"]).run.env_workers == 1
     assert parse_args(["--env-name", toy_envs.POINT_MASS_ID]).run.env_workers == 1
-    with pytest.raises(ConfigError, match="env_workers.*grad"):
-        parse_args(["--algo", "grad", "--env-workers", "2"])
     with pytest.raises(ConfigError, match="env_workers.*not a taichi_swim env"):
         parse_args(["--env-name", toy_envs.POINT_MASS_ID, "--env-workers", "2"])

@@ -15,6 +15,9 @@ from taichi_swim.train.networks import GaussianActor
 from taichi_swim.train.normalization import ObsNormalizer
 from taichi_swim.train.ppo import PPO, PPOConfig
 from taichi_swim.train.rollout import WorkerRollouts, collect_in_worker
+from taichi_swim.train.hybrid import Hybrid, HybridConfig
+from taichi_swim.train.shac import SHAC, SHACConfig
+from shac_reference import assert_windows_match_blocks
 
 ENV_KW = dict(water="flat", episode_length=3)
 SIZES = [3, 2]
@@ -133,3 +136,38 @@ def test_ppo_overlaps_the_next_rollout_with_the_update_one_policy_behind(process
     in_parent = PPO(env, PPOConfig(num_steps=4, num_env_steps=40, hidden_sizes=(16,), rollout_in_workers=False))
     assert in_parent.rollouts is None
     in_parent.train_iteration()
+
+
+
+def test_shac_windows_in_the_env_workers_give_the_whole_batch_gradient(process_env):
+    """Two SHAC windows on the workers (episodes of 3 steps end inside the 4-step windows) against the same blocks
+    of envs rolled forward in this process (``shac_reference``; the gradient shares are checked on toy envs in
+    test_shac: the humanoid's adjoint kernels would compile here for minutes, besides the workers' own)."""
+    cfg = SHACConfig(horizon=4, num_envs=sum(SIZES), num_env_steps=2 * 4 * sum(SIZES), hidden_sizes=(16,), seed=5,
+                     stagger_episodes=True)
+    trainer = SHAC(process_env, cfg)
+    assert trainer.in_workers
+    assert_windows_match_blocks(trainer, [SwimVectorEnv(n, **ENV_KW) for n in SIZES], windows=2, gradient=False)
+
+
+def test_hybrid_runs_both_phases_on_the_env_workers_and_resumes_its_shac_phase(process_env):
+    """The CLI's hybrid with env workers: SHAC's windows and then PPO's rollouts on the same ProcessVectorEnv;
+    a SHAC-phase state resumes in the workers (their envs reset) and continues to the same step count."""
+    shac_cfg = SHACConfig(horizon=4, num_envs=sum(SIZES), hidden_sizes=(16,), seed=2)
+    ppo_cfg = PPOConfig(num_envs=sum(SIZES), num_steps=4, num_mini_batch=2, ppo_epoch=1, hidden_sizes=(16,),
+                        num_env_steps=6 * 4 * sum(SIZES), seed=2)
+    hybrid = Hybrid(process_env, shac_cfg, ppo_cfg, HybridConfig(pretrain_steps=2 * 4 * sum(SIZES)))
+    phases = []
+    hybrid.shac.train_iteration()
+    state = hybrid.state_dict()
+    hybrid.learn(lambda trainer, metrics: phases.append((metrics["algo"], metrics["env_steps"])))
+    assert [a for a, _ in phases] == ["shac"] + ["ppo"] * 4 and phases[-1][1] == 6 * 4 * sum(SIZES)
+    assert hybrid.ppo.env is process_env and hybrid.ppo.rollouts is not None     # PPO collects in the workers
+    assert all(np.isfinite(p.detach().numpy()).all() for p in hybrid.actor.parameters())
+
+    resumed = Hybrid(process_env, shac_cfg, ppo_cfg, HybridConfig(pretrain_steps=2 * 4 * sum(SIZES)))
+    resumed.load_state_dict(state)
+    assert resumed.phase == "shac" and resumed.shac._worker_resets is not None
+    steps = []
+    resumed.learn(lambda trainer, metrics: steps.append(metrics["env_steps"]))
+    assert steps[0] == 2 * 4 * sum(SIZES) and steps[-1] == 6 * 4 * sum(SIZES)

@@ -1,10 +1,13 @@
 """SHAC: learning the toy task, analytic actor-loss gradient, TD(lambda) targets, hybrid hand-over."""
+import pickle
+
 import gymnasium as gym
 import numpy as np
 import pytest
 import torch
 
 import toy_envs
+from shac_reference import assert_windows_match_blocks
 from taichi_swim.evaluate import evaluate_policy
 from taichi_swim.train.hybrid import Hybrid, HybridConfig
 from taichi_swim.train.networks import Critic, GaussianActor
@@ -245,3 +248,48 @@ def test_hybrid_freeze_normalizer_keeps_the_handed_over_statistics(freeze):
     hybrid.learn()
     after = hybrid.ppo.obs_normalizer.state_dict()
     assert all(torch.equal(v, after[k]) for k, v in before.items()) == freeze
+
+
+class InProcessWorkers:
+    """``ProcessVectorEnv``'s ``run_async`` interface over blocks of point-mass envs in this process; jobs and
+    results go through pickle as they would through the pipes."""
+
+    def __init__(self, sizes, **kwargs):
+        self.blocks = [toy_envs.PointMassVecEnv(n, autoreset_mode="SameStep", **kwargs) for n in sizes]
+        self.sizes, self.num_envs = list(sizes), sum(sizes)
+        self.single_observation_space = self.blocks[0].single_observation_space
+        self.single_action_space = self.blocks[0].single_action_space
+        self._stores, self._results = [{} for _ in sizes], None
+
+    def run_async(self, fn, jobs):
+        self._results = [pickle.loads(pickle.dumps(fn(block, store, pickle.loads(pickle.dumps(job)))))
+                         for block, store, job in zip(self.blocks, self._stores, jobs)]
+
+    def run_wait(self):
+        results, self._results = self._results, None
+        return results
+
+
+@pytest.mark.parametrize("stagger", [False, True])
+def test_shac_windows_in_workers_give_the_whole_batch_gradient(stagger):
+    """SHAC on env workers (here blocks of 3 and 2 point masses, episodes of 5 steps inside 4-step windows)
+    against the same blocks rolled in this process; the real worker processes are tested in test_rollout."""
+    workers = InProcessWorkers([3, 2], max_episode_steps=5)
+    cfg = SHACConfig(horizon=4, num_envs=5, num_env_steps=3 * 4 * 5, hidden_sizes=(8,), seed=3,
+                     stagger_episodes=stagger)
+    trainer = SHAC(workers, cfg)
+    assert trainer.in_workers
+    assert_windows_match_blocks(trainer, [toy_envs.PointMassVecEnv(n, max_episode_steps=5, autoreset_mode="SameStep")
+                                          for n in workers.sizes], windows=3)
+
+
+def test_shac_in_workers_learns_point_mass():
+    """The point-mass task of test_shac_learns_point_mass, its 32 envs split over two blocks of workers."""
+    workers = InProcessWorkers([16, 16])
+    cfg = SHACConfig(num_envs=32, horizon=16, num_env_steps=32 * 16 * 20, critic_iterations=8, actor_lr=5e-3, seed=0,
+                     exploration_std=0.05)
+    shac = SHAC(workers, cfg)
+    env = gym.make_vec(toy_envs.POINT_MASS_ID, num_envs=16)
+    shac.learn()
+    after = evaluate_policy(env, shac.actor, shac.obs_normalizer, 16, deterministic=True, seed=123)["return_mean"]
+    assert after > -1.5  # optimum about -0.6; an untrained policy scores below -8

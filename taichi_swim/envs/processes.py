@@ -6,7 +6,8 @@ scales with the cores instead. ``ProcessVectorEnv(num_envs, workers=2, **kwargs)
 contiguous block of the envs, a ``SwimVectorEnv`` of its own and the seed ``seed + i``; a step sends every
 worker its actions before waiting for any of them. Observations, rewards and ``info`` entries are concatenated
 in env order, so the batch behaves like one ``SwimVectorEnv`` (same autoreset, ``final_obs``, reward terms).
-The differentiable step stays with the in-process ``SwimVectorEnv`` (``workers=1``).
+The differentiable step is not sent step by step: SHAC runs whole windows (rollout and backward pass) inside
+the workers with ``run_async`` (``taichi_swim.train.shac.shac_window_in_worker``).
 
 ``run_async(fn, args)`` / ``run_wait()`` run a function on each worker's own envs without a round trip per step
 (PPO collects whole rollouts this way, ``taichi_swim.train.rollout``); the parent is free meanwhile.

@@ -30,7 +30,7 @@ from .shac import SHAC, as_differentiable
 def build_trainer(settings: Settings, env):
     """``PPO``, ``SHAC`` or ``Hybrid`` for ``settings.run.algo``; ``ConfigError`` if grad/hybrid get a plain env."""
     algo = settings.run.algo
-    if algo in ("grad", "hybrid"):
+    if algo in ("grad", "hybrid") and not hasattr(env.unwrapped, "run_async"):   # env workers are differentiable
         try:
             as_differentiable(env)
         except TypeError as exc:
@@ -42,7 +42,7 @@ def build_trainer(settings: Settings, env):
         return SHAC(env, settings.shac)
     run = settings.run
     ppo_env_factory = None
-    if run.env_workers > 1 or env.num_envs != settings.ppo.num_envs:
+    if env.num_envs != settings.ppo.num_envs:
         def ppo_env_factory():
             return make_env(run.env_name, settings.ppo.num_envs, settings.env_kwargs, workers=run.env_workers)
     return Hybrid(env, settings.shac, settings.ppo, settings.hybrid, ppo_env_factory)
@@ -120,11 +120,10 @@ def train(settings: Settings) -> dict:
     torch.set_num_threads(run.threads or 1)
     # SHAC's differentiable kernels run their loops on the calling thread; a thread pool only adds hand-offs
     init_taichi(run.precision, run.threads, default_threads=None if run.algo == "ppo" else 1)
-    if run.algo == "ppo":
-        env = make_env(run.env_name, settings.ppo.num_envs, settings.env_kwargs, workers=run.env_workers)
-    else:   # SHAC steps the differentiable env in this process; the hybrid's PPO phase may get its own env
-        num_envs = settings.hybrid.pretrain_num_envs if run.algo == "hybrid" else None
-        env = make_env(run.env_name, num_envs or settings.ppo.num_envs, settings.env_kwargs)
+    num_envs = settings.hybrid.pretrain_num_envs if run.algo == "hybrid" else None
+    num_envs = num_envs or (settings.shac.num_envs if run.algo == "grad" else settings.ppo.num_envs)
+    # the hybrid's PPO phase gets an env of its own only if it has another number of envs (build_trainer)
+    env = make_env(run.env_name, num_envs, settings.env_kwargs, workers=run.env_workers)
     try:
         return _train(settings, env)
     finally:
@@ -143,7 +142,7 @@ def _train(settings: Settings, env) -> dict:
         resumed_from = trainer.global_step
     with RunLogger(run.save_dir, settings.num_env_steps, start_step=resumed_from or 0, log_interval=run.log_interval,
                    progress=run.progress, tensorboard=run.tensorboard) as logger:
-        shac_envs = f", SHAC phase {env.num_envs} in-process" if env.num_envs != settings.ppo.num_envs else ""
+        shac_envs = f", SHAC phase {env.num_envs} envs" if env.num_envs != settings.ppo.num_envs else ""
         logger.print(f"algo {run.algo} | env {run.env_name} {settings.env_kwargs} | num_envs {settings.ppo.num_envs}"
                      f"{shac_envs} "
                      f"({run.env_workers} env worker{'s' if run.env_workers > 1 else ''}) | "

@@ -46,7 +46,7 @@ class RunConfig:
 
     algo: str = "hybrid"
     """training algorithm: ppo, grad (SHAC through the differentiable simulator) or hybrid (SHAC for
-    --pretrain-steps in this process, then PPO on the env workers); on HumanoidFloat the hybrid needed 1.7-2x fewer
+    --pretrain-steps, then PPO, both on the env workers); on HumanoidFloat the hybrid needed 1.7-2x fewer
     env steps than PPO alone for ~90 % head up and about the same wall clock (README)"""
     env_name: str = DEFAULT_ENV
     """gymnasium id of the task ('module:Id' imports module first)"""
@@ -69,10 +69,10 @@ class RunConfig:
     log_interval: int = 1
     """iterations between console lines (the CSV and TensorBoard get every iteration)"""
     env_workers: int | None = None
-    """processes stepping the envs (taichi_swim envs), each with one Taichi thread and a block of the envs;
-    unset: one per CPU core for --algo ppo and for hybrid's PPO phase, 1 for grad (its differentiable step runs
-    in-process, as does hybrid's SHAC phase). 2 workers stepped 64 envs 2.4x faster than one process with 2 Taichi
-    threads (README)"""
+    """processes stepping the envs (taichi_swim envs), each with one Taichi thread and a block of the envs; SHAC
+    (grad, hybrid's SHAC phase) then runs each window's differentiable rollout and backward pass in the workers;
+    unset: one per CPU core. 2 workers stepped 64 envs 2.4x faster than one process with 2 Taichi threads, and ran
+    SHAC's windows 1.81x faster than one process (benchmarks/bench_shac.py, README)"""
     threads: int | None = None
     """CPU threads for Taichi and torch (unset: Taichi keeps its set-up, else uses all cores for ppo and 1 thread
     for grad and hybrid, whose differentiable kernels run their loops on the calling thread up to 256 envs; torch
@@ -105,12 +105,10 @@ class RunConfig:
         require("threads", self.threads, self.threads is None or self.threads >= 1, "must be >= 1")
         taichi_env = self.env_name.startswith("taichi_swim/")
         if self.env_workers is None:
-            self.env_workers = (os.cpu_count() or 1) if self.algo != "grad" and taichi_env else 1
+            self.env_workers = (os.cpu_count() or 1) if taichi_env else 1
         require("env_workers", self.env_workers, isinstance(self.env_workers, int) and self.env_workers >= 1,
                 "must be a positive integer")
         if self.env_workers > 1:
-            require("env_workers", self.env_workers, self.algo != "grad",
-                    "must be 1 for --algo grad (the differentiable step runs in-process)")
             require("env_workers", self.env_workers, taichi_env, f"must be 1 for {self.env_name} (not a taichi_swim env)")
 
 

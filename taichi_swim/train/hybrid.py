@@ -3,9 +3,9 @@
 SHAC runs for ``pretrain_steps`` env steps (rounded up to whole windows); PPO then trains for the rest of
 ``ppo_cfg.num_env_steps`` (the total budget) starting from SHAC's actor (its mean network; the log-std is set to
 ``handover_log_std``) and its observation normaliser, with a fresh critic (or SHAC's: ``handover_critic``). Steps
-and iterations count on across the phases. SHAC needs the in-process differentiable env; PPO can step the envs in
-worker processes: ``ppo_env_factory`` builds the env PPO uses (it is built at the hand-over, and closed by
-``close``).
+and iterations count on across the phases. Both phases run on ``env`` (in-process and differentiable, or a
+``ProcessVectorEnv`` whose workers are) unless ``ppo_env_factory`` builds another env for PPO (at the hand-over;
+closed by ``close``), e.g. one with another number of envs.
 """
 from __future__ import annotations
 

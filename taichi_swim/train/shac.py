@@ -8,10 +8,18 @@ regresses TD(lambda) targets of the window (computed with the target critic), th
 towards it. ``env.detach()`` cuts the tape between windows. Actor, critic and observation normaliser are the
 classes PPO uses, so hybrid training can hand them over; SHAC acts with the actor's mean (plus optional
 reparameterised noise).
+
+On a ``ProcessVectorEnv`` (an env with ``run_async``) each window runs in the env workers, one block of envs each
+(``shac_window_in_worker``): every worker rolls its block through its own differentiable env with a copy of the
+actor, normaliser and target critic and returns its share of the actor's gradient, and the parent sums the shares,
+folds all observations into its normaliser and fits the critic. The gradient is that of the whole batch's loss;
+only the normalisation inside a window differs from one process, each worker's copy being updated with its own
+block's observations.
 """
 from __future__ import annotations
 
 import copy
+import pickle
 import time
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
@@ -157,7 +165,8 @@ def shac_rollout(env: DifferentiableVectorEnv, actor: GaussianActor, obs_normali
 
     Returns ``actor_loss`` (scalar, with graph into the actor), detached (H, N) ``rewards``, ``next_values``
     (target-critic value of each successor, 0 after terminations), ``terminations``, ``dones``, the normalised
-    observations ``obs`` (H, N, obs_dim), the last observation ``last_obs`` (with graph) and the per-step infos.
+    and raw observations ``obs`` and ``raw_obs`` (H, N, obs_dim), the last observation ``last_obs`` (with graph)
+    and the per-step infos.
     ``terminal_value=False`` leaves the critic's values out of the actor loss (``next_values`` are still returned).
     """
     space = env.single_action_space
@@ -167,7 +176,7 @@ def shac_rollout(env: DifferentiableVectorEnv, actor: GaussianActor, obs_normali
     discount = torch.ones(n)        # gamma^k since the start of the current segment
     segment_return = torch.zeros(n)  # discounted reward since the start of the current segment (with graph)
     loss = torch.zeros(())
-    out = {k: [] for k in ("obs", "rewards", "next_values", "terminations", "dones", "infos")}
+    out = {k: [] for k in ("obs", "raw_obs", "rewards", "next_values", "terminations", "dones", "infos")}
     for t in range(horizon):
         if update_normalizer:
             obs_normalizer.update(obs)
@@ -186,7 +195,7 @@ def shac_rollout(env: DifferentiableVectorEnv, actor: GaussianActor, obs_normali
         loss = loss - torch.where(ends, segment_return + tail, torch.zeros(())).sum()
         discount = torch.where(done, torch.ones(()), discount * gamma)
         segment_return = torch.where(done, torch.zeros(()), segment_return)
-        for key, value in (("obs", obs_n), ("rewards", reward), ("next_values", next_value),
+        for key, value in (("obs", obs_n), ("raw_obs", obs), ("rewards", reward), ("next_values", next_value),
                            ("terminations", term), ("dones", done)):
             out[key].append(value.detach())
         out["infos"].append(info)
@@ -196,13 +205,58 @@ def shac_rollout(env: DifferentiableVectorEnv, actor: GaussianActor, obs_normali
     return result
 
 
+WINDOW_KEYS = ("obs", "raw_obs", "rewards", "next_values", "terminations", "dones")
+
+
+def window_reward_terms(infos: list[dict], num_envs: int) -> dict[str, list]:
+    """``{key: [sum, count]}`` of the ``reward_*`` info entries over a window's per-step infos."""
+    terms: dict[str, list] = {}
+    valid = np.ones(num_envs, dtype=bool)
+    for info in infos:
+        add_sums(terms, info_sums(info, valid, prefix="reward_"))
+    return terms
+
+
+def shac_window_in_worker(env, store: dict, job: dict) -> dict:
+    """Worker side of SHAC on a ``ProcessVectorEnv``: one window of ``shac_rollout`` on this worker's envs.
+
+    ``job``: ``models``, the pickled bytes of (actor, obs_normalizer, target_critic) (the normaliser copy is updated
+    with this block's observations during the window); ``horizon``, ``gamma``, ``exploration_std``,
+    ``terminal_value``; ``loss_scale`` n / N, this block's share of the batch-mean loss; ``reset``, None to go on
+    from the last window or ``diff_reset``'s kwargs plus ``noise_seed`` (seeds the exploration noise). Returns
+    ``grads``, the gradient of the scaled loss per actor parameter (float32 arrays, zeros where unused),
+    ``actor_loss`` (the scaled loss), ``WINDOW_KEYS`` as numpy arrays (H, n, ...) and ``reward_terms``.
+    """
+    env = as_differentiable(env)
+    if job["reset"] is not None:
+        reset = dict(job["reset"])
+        torch.manual_seed(reset.pop("noise_seed"))
+        store["shac_obs"] = env.diff_reset(**reset).detach()
+    if "shac_obs" not in store:
+        raise RuntimeError("shac_window_in_worker: the first window after the env workers started must reset")
+    actor, normalizer, target_critic = pickle.loads(job["models"])
+    roll = shac_rollout(env, actor, normalizer, target_critic, store["shac_obs"], job["horizon"], job["gamma"],
+                        job["exploration_std"], terminal_value=job["terminal_value"])
+    loss = roll["actor_loss"] * job["loss_scale"]
+    params = list(actor.parameters())
+    grads = torch.autograd.grad(loss, params, allow_unused=True)
+    env.detach()
+    store["shac_obs"] = roll["last_obs"].detach()
+    out = {k: roll[k].numpy() for k in WINDOW_KEYS}
+    out.update(grads=[(torch.zeros_like(p) if g is None else g).numpy() for p, g in zip(params, grads)],
+               actor_loss=loss.item(), reward_terms=window_reward_terms(roll["infos"], env.num_envs))
+    return out
+
+
 class SHAC:
     """SHAC trainer holding actor, critic, target critic, normaliser, optimisers and the env's current obs."""
 
     algo = "shac"
 
     def __init__(self, env, cfg: SHACConfig, start_step: int = 0, start_iteration: int = 0):
-        self.env, self.cfg = as_differentiable(env), cfg
+        workers = getattr(env, "unwrapped", env)
+        self.in_workers = callable(getattr(workers, "run_async", None))  # a ProcessVectorEnv: windows in its workers
+        self.env, self.cfg = (workers if self.in_workers else as_differentiable(env)), cfg
         torch.manual_seed(cfg.seed)
         obs_dim = int(np.prod(self.env.single_observation_space.shape))
         act_dim = int(np.prod(self.env.single_action_space.shape))
@@ -224,9 +278,15 @@ class SHAC:
         return self.start_step + self.cfg.num_env_steps
 
     def reset_env(self, seed: int | None) -> None:
-        """Reset all envs and the per-episode bookkeeping."""
+        """Reset all envs and the per-episode bookkeeping (in the workers: with their next window, worker i with
+        ``seed + i``)."""
         options = {"stagger": self.cfg.horizon} if self.cfg.stagger_episodes else None
-        self._obs = self.env.diff_reset(seed=seed, options=options).detach()
+        if self.in_workers:
+            self._obs = None
+            self._worker_resets = [dict(seed=None if seed is None else seed + i, options=options,
+                                        noise_seed=(seed or 0) * 7919 + i) for i in range(len(self.env.sizes))]
+        else:
+            self._obs = self.env.diff_reset(seed=seed, options=options).detach()
         self._ep_return = np.zeros(self.num_envs)
         self._ep_length = np.zeros(self.num_envs, dtype=np.int64)
 
@@ -256,30 +316,24 @@ class SHAC:
         for opt, lr in ((self.actor_optimizer, cfg.actor_lr), (self.critic_optimizer, cfg.critic_lr)):
             for group in opt.param_groups:
                 group["lr"] = lr * frac
-        roll = shac_rollout(self.env, self.actor, self.obs_normalizer, self.target_critic, self._obs, cfg.horizon,
-                            cfg.gamma, cfg.exploration_std,
-                            terminal_value=cfg.terminal_value and self.iteration >= cfg.critic_warmup_iterations)
+        terminal_value = cfg.terminal_value and self.iteration >= cfg.critic_warmup_iterations
         self.actor_optimizer.zero_grad()
-        roll["actor_loss"].backward()
+        roll = self._window_in_workers(terminal_value) if self.in_workers else self._window(terminal_value)
         grad_norm = float(torch.nn.utils.clip_grad_norm_(self.actor.parameters(), cfg.actor_max_grad_norm))
         if np.isfinite(grad_norm):
             self.actor_optimizer.step()
         targets = lambda_returns(roll["rewards"], roll["next_values"], roll["terminations"], roll["dones"],
                                  cfg.gamma, cfg.gae_lambda)
         critic_loss = self._train_critic(roll["obs"], targets)
-        self.env.detach()
-        self._obs = roll["last_obs"].detach()
 
-        episodes, lengths, terms = [], [], {}
-        valid = np.ones(self.num_envs, dtype=bool)
-        for reward, done, info in zip(roll["rewards"].numpy(), roll["dones"].numpy(), roll["infos"]):
+        episodes, lengths = [], []
+        for reward, done in zip(roll["rewards"].numpy(), roll["dones"].numpy()):
             self._ep_return += reward
             self._ep_length += 1
             for i in np.flatnonzero(done):
                 episodes.append(self._ep_return[i])
                 lengths.append(self._ep_length[i])
                 self._ep_return[i], self._ep_length[i] = 0.0, 0
-            add_sums(terms, info_sums(info, valid, prefix="reward_"))
         steps = cfg.horizon * self.num_envs
         self.global_step += steps
         self.iteration += 1
@@ -287,10 +341,43 @@ class SHAC:
                        fps=steps / (time.perf_counter() - t0), lr=cfg.actor_lr * frac,
                        episode_return=float(np.mean(episodes)) if episodes else float("nan"),
                        episode_length=float(np.mean(lengths)) if episodes else float("nan"), episodes=len(episodes),
-                       actor_loss=roll["actor_loss"].item(), critic_loss=critic_loss, actor_grad_norm=grad_norm,
+                       actor_loss=roll["actor_loss"], critic_loss=critic_loss, actor_grad_norm=grad_norm,
                        target_value_mean=targets.mean().item())
-        metrics.update({k: s / n for k, (s, n) in terms.items() if n > 0})
+        metrics.update({k: s / n for k, (s, n) in roll["reward_terms"].items() if n > 0})
         return metrics
+
+    def _window(self, terminal_value: bool) -> dict:
+        """One window in this process: ``shac_rollout``, the actor's gradient into ``.grad``, the tape cut."""
+        cfg = self.cfg
+        roll = shac_rollout(self.env, self.actor, self.obs_normalizer, self.target_critic, self._obs, cfg.horizon,
+                            cfg.gamma, cfg.exploration_std, terminal_value=terminal_value)
+        roll["actor_loss"].backward()
+        self.env.detach()
+        self._obs = roll["last_obs"].detach()
+        return dict({k: roll[k] for k in WINDOW_KEYS}, actor_loss=roll["actor_loss"].item(),
+                    reward_terms=window_reward_terms(roll["infos"], self.num_envs))
+
+    def _window_in_workers(self, terminal_value: bool) -> dict:
+        """One window in the env workers (``shac_window_in_worker``): their gradient shares summed into ``.grad``,
+        every step's observations of all envs folded into the normaliser."""
+        cfg = self.cfg
+        models = pickle.dumps((self.actor, self.obs_normalizer, self.target_critic))
+        resets = self._worker_resets or [None] * len(self.env.sizes)
+        self._worker_resets = None
+        self.env.run_async(shac_window_in_worker, [
+            dict(models=models, horizon=cfg.horizon, gamma=cfg.gamma, exploration_std=cfg.exploration_std,
+                 terminal_value=terminal_value, loss_scale=n / self.num_envs, reset=reset)
+            for n, reset in zip(self.env.sizes, resets)])
+        parts = self.env.run_wait()
+        roll = {k: torch.from_numpy(np.concatenate([p[k] for p in parts], axis=1)) for k in WINDOW_KEYS}
+        for raw_obs in roll["raw_obs"]:
+            self.obs_normalizer.update(raw_obs)
+        for i, param in enumerate(self.actor.parameters()):
+            param.grad = torch.from_numpy(np.sum([p["grads"][i] for p in parts], axis=0))
+        terms: dict[str, list] = {}
+        for p in parts:
+            add_sums(terms, {k: tuple(v) for k, v in p["reward_terms"].items()})
+        return dict(roll, actor_loss=sum(p["actor_loss"] for p in parts), reward_terms=terms)
 
     def learn(self, callback=None) -> None:
         """Train until ``end_step``; ``callback(self, metrics)`` runs after every iteration."""
