@@ -257,20 +257,22 @@ def test_humanoid_float_trains_with_torque_control_unless_told_otherwise():
 
 @pytest.mark.parametrize("algo", ["ppo", "grad", "hybrid"])
 def test_resume_restores_every_sections_settings_and_flags_override_them(tmp_path, algo):
-    """num_env_steps and stagger_episodes have different defaults in PPO and SHAC: a resumed run gets both back."""
+    """num_env_steps has different defaults in PPO and SHAC: a resumed run gets both back; a flag on resume sets
+    a shared key in every section."""
     import dataclasses
     from taichi_swim.train.config import parse_args, settings_from_saved
 
     first = parse_args(["--algo", algo, "--save-dir", str(tmp_path)])
     sections = lambda s: [dataclasses.asdict(getattr(s, name)) for name in ("run", "ppo", "shac", "hybrid")]
-    assert first.ppo.num_env_steps == 2_500_000 and first.shac.stagger_episodes is False
+    assert (first.ppo.num_env_steps, first.shac.num_env_steps) == (2_500_000, 1_000_000)
     assert sections(settings_from_saved(first.flat)) == sections(first)
     payload = make_payload(_ppo(), first.flat)
     save_checkpoint(CheckpointManager(tmp_path).latest, payload)
     assert sections(parse_args(["--resume", "--save-dir", str(tmp_path)])) == sections(first)
-    given = parse_args(["--resume", "--save-dir", str(tmp_path), "--num-env-steps", "500000", "--stagger-episodes"])
+    given = parse_args(["--resume", "--save-dir", str(tmp_path), "--num-env-steps", "500000",
+                        "--no-stagger-episodes"])
     assert (given.ppo.num_env_steps, given.shac.num_env_steps) == (500_000, 500_000)
-    assert given.ppo.stagger_episodes and given.shac.stagger_episodes
+    assert not given.ppo.stagger_episodes and not given.shac.stagger_episodes
 
 
 def test_hybrid_pretrains_on_its_own_number_of_envs_then_ppo_on_num_envs(tmp_path):

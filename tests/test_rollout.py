@@ -144,7 +144,7 @@ def test_shac_windows_in_the_env_workers_give_the_whole_batch_gradient(process_e
     of envs rolled forward in this process (``shac_reference``; the gradient shares are checked on toy envs in
     test_shac: the humanoid's adjoint kernels would compile here for minutes, besides the workers' own)."""
     cfg = SHACConfig(horizon=4, num_envs=sum(SIZES), num_env_steps=2 * 4 * sum(SIZES), hidden_sizes=(16,), seed=5,
-                     stagger_episodes=True)
+                     stagger_episodes=True, exploration_std=0.0)
     trainer = SHAC(process_env, cfg)
     assert trainer.in_workers
     assert_windows_match_blocks(trainer, [SwimVectorEnv(n, **ENV_KW) for n in SIZES], windows=2, gradient=False)

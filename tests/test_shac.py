@@ -276,7 +276,7 @@ def test_shac_windows_in_workers_give_the_whole_batch_gradient(stagger):
     against the same blocks rolled in this process; the real worker processes are tested in test_rollout."""
     workers = InProcessWorkers([3, 2], max_episode_steps=5)
     cfg = SHACConfig(horizon=4, num_envs=5, num_env_steps=3 * 4 * 5, hidden_sizes=(8,), seed=3,
-                     stagger_episodes=stagger)
+                     stagger_episodes=stagger, exploration_std=0.0)
     trainer = SHAC(workers, cfg)
     assert trainer.in_workers
     assert_windows_match_blocks(trainer, [toy_envs.PointMassVecEnv(n, max_episode_steps=5, autoreset_mode="SameStep")
@@ -293,3 +293,17 @@ def test_shac_in_workers_learns_point_mass():
     shac.learn()
     after = evaluate_policy(env, shac.actor, shac.obs_normalizer, 16, deterministic=True, seed=123)["return_mean"]
     assert after > -1.5  # optimum about -0.6; an untrained policy scores below -8
+
+
+@pytest.mark.parametrize("fraction, decay_steps, expected", [(0.5, None, 0.5), (1.0, None, 0.0), (0.5, 16 * 16 * 8, 0.75)])
+def test_hybrid_hands_over_with_the_share_of_shacs_schedule_left(fraction, decay_steps, expected):
+    """SHAC's rates at the hand-over: 1 - fraction of the initial ones by default; --lr-decay-steps overrides."""
+    hybrid = _toy_hybrid(pretrain_lr_decay_fraction=fraction)
+    hybrid.shac.cfg.lr_decay_steps = decay_steps or hybrid.shac.cfg.lr_decay_steps
+    hybrid.shac.learn()
+    assert hybrid.shac.actor_optimizer.param_groups[0]["lr"] == pytest.approx(
+        hybrid.shac.cfg.actor_lr * (1 - 16 * 16 / (hybrid.shac.cfg.lr_decay_steps)))
+    assert hybrid.shac.cfg.lr_decay_steps == (decay_steps or 16 * 16 * 2 / fraction)
+    assert 1 - 16 * 16 * 2 / hybrid.shac.cfg.lr_decay_steps == pytest.approx(expected)
+    with pytest.raises(ValueError, match="pretrain_lr_decay_fraction"):
+        HybridConfig(pretrain_lr_decay_fraction=0.0)

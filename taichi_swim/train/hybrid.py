@@ -10,6 +10,7 @@ closed by ``close``), e.g. one with another number of envs.
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -23,10 +24,15 @@ from .shac import SHAC, SHACConfig
 class HybridConfig:
     """Hand-over settings of hybrid SHAC -> PPO training."""
 
-    pretrain_steps: int = 256_000
+    pretrain_steps: int = 358_400
     """env steps of SHAC pretraining before PPO takes over (part of num_env_steps), rounded up to whole windows;
-    on HumanoidFloat (grid water, 64 envs, H = 32) SHAC ran at 480-900 env steps/s and had the head up 48-84 % of
-    the time at 256k env steps in three runs (PPO alone: 80 % after ~1.5M; README)"""
+    on HumanoidFloat (64 envs, H = 32, staggered, noise 0.1, rates at 30 % at the hand-over) SHAC had the head up
+    89.8 % and 90.9 % of the time at 358k env steps (seeds 2 and 1; PPO alone: 90.7 % after 2.3M; README)"""
+    pretrain_lr_decay_fraction: float = 0.7
+    """share of SHAC's linear learning-rate decay done at the hand-over when --lr-decay-steps is unset: the
+    schedule spans pretrain_steps / fraction env steps, so the rates are at 30 % of their initial values when PPO
+    takes over (1: they reach 0 at the hand-over). SHAC kept improving up to 358k env steps on a 512k schedule
+    (0.7; README)"""
     pretrain_num_envs: int | None = None
     """environments of the SHAC phase (unset: num_envs); the PPO phase then steps its own num_envs envs. Fewer
     envs give more actor updates per env step: on HumanoidFloat 16 envs were ahead of 64 at 100k env steps and
@@ -45,6 +51,8 @@ class HybridConfig:
 
     def __post_init__(self):
         require("pretrain_steps", self.pretrain_steps, self.pretrain_steps >= 0, "must be >= 0")
+        require("pretrain_lr_decay_fraction", self.pretrain_lr_decay_fraction,
+                0 < self.pretrain_lr_decay_fraction <= 1, "must be in (0, 1]")
         require("pretrain_num_envs", self.pretrain_num_envs,
                 self.pretrain_num_envs is None or self.pretrain_num_envs >= 1, "must be a positive integer")
 
@@ -60,7 +68,9 @@ class Hybrid:
         self._ppo_env_factory = ppo_env_factory
         self._ppo_phase_env = None   # built by the factory at the hand-over
         self.total_steps = ppo_cfg.num_env_steps
-        self.shac = SHAC(env, dataclasses.replace(shac_cfg, num_env_steps=max(cfg.pretrain_steps, 1)))
+        pretrain_steps = max(cfg.pretrain_steps, 1)
+        decay_steps = shac_cfg.lr_decay_steps or math.ceil(pretrain_steps / cfg.pretrain_lr_decay_fraction)
+        self.shac = SHAC(env, dataclasses.replace(shac_cfg, num_env_steps=pretrain_steps, lr_decay_steps=decay_steps))
         self.ppo: PPO | None = None
         self.phase = "shac" if cfg.pretrain_steps > 0 else "ppo"
         if self.phase == "ppo":

@@ -83,10 +83,8 @@ class SHACConfig:
     use_linear_lr_decay: bool = True
     """decay both learning rates linearly to 0 over num_env_steps (or lr_decay_steps)"""
     lr_decay_steps: int | None = None
-    """env steps over which the linear decay reaches 0 (unset: num_env_steps, which for --algo hybrid is
-    --pretrain-steps); a longer schedule hands over to PPO with the learning rates still above 0: on HumanoidFloat
-    (seed 2, staggered, noise 0.1) SHAC on a 512k schedule had 89.8 % head up at 358k, and PPO from there 90.7 % at
-    522k env steps (README)"""
+    """env steps over which the linear decay reaches 0 (unset: num_env_steps; for --algo hybrid
+    --pretrain-steps / --pretrain-lr-decay-fraction, so that PPO takes over with the rates still above 0)"""
     adam_betas: tuple[float, ...] = (0.7, 0.95)
     """Adam betas of actor and critic"""
     critic_iterations: int = 16
@@ -111,14 +109,15 @@ class SHACConfig:
     """gradient-norm clip of the actor"""
     critic_max_grad_norm: float = 1.0
     """gradient-norm clip of the critic"""
-    stagger_episodes: bool = False
+    stagger_episodes: bool = True
     """start the envs' first episodes at random elapsed steps that are multiples of the horizon (the env's reset
     option 'stagger'): every window then mixes episode phases instead of all envs rising (or holding) together.
-    On HumanoidFloat SHAC alone then learned a faster rise (head out at 0.54-0.71 s against 1.04-1.58 s at 256k
-    env steps, 79.9 / 73.5 % head up for seeds 1 / 2 against 77.8 / 46.8 %), but its hold was weaker and the
-    hybrid's PPO phase did not repair it for seed 2 (56.5 % after 15 min against 89.1 %): off by default (README)"""
-    exploration_std: float = 0.0
-    """std of reparameterised Gaussian noise added to the mean action during rollouts (0 = deterministic)"""
+    On HumanoidFloat SHAC then learned a faster rise (head out at 0.54-0.71 s against 1.04-1.58 s at 256k env
+    steps), and with exploration noise it also held the head (README)"""
+    exploration_std: float = 0.1
+    """std of reparameterised Gaussian noise added to the mean action during rollouts (0 = deterministic); a
+    policy trained without noise kept only 21-47 % of its head-up time under PPO's exploration noise after the
+    hybrid's hand-over, one trained with 0.1 kept 81-87 % (HumanoidFloat, README)"""
     norm_obs: bool = True
     """normalise observations with running mean/var (statistics are saved in checkpoints)"""
     hidden_sizes: tuple[int, ...] = (64, 64)
