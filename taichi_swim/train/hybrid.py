@@ -27,7 +27,8 @@ class HybridConfig:
     pretrain_steps: int = 358_400
     """env steps of SHAC pretraining before PPO takes over (part of num_env_steps), rounded up to whole windows;
     on HumanoidFloat (64 envs, H = 32, staggered, noise 0.1, rates at 30 % at the hand-over) SHAC had the head up
-    89.8 % and 90.9 % of the time at 358k env steps (seeds 2 and 1; PPO alone: 90.7 % after 2.3M; README)"""
+    80.7-90.9 % of the time at 358k env steps in four runs, and the hybrid passed 90 % at 307k and 563k env steps
+    (seeds 1 and 2; PPO alone at 1.84M and 1.95M; README)"""
     pretrain_lr_decay_fraction: float = 0.7
     """share of SHAC's linear learning-rate decay done at the hand-over when --lr-decay-steps is unset: the
     schedule spans pretrain_steps / fraction env steps, so the rates are at 30 % of their initial values when PPO
