@@ -138,7 +138,6 @@ def test_ppo_overlaps_the_next_rollout_with_the_update_one_policy_behind(process
     in_parent.train_iteration()
 
 
-
 def test_shac_windows_in_the_env_workers_give_the_whole_batch_gradient(process_env):
     """Two SHAC windows on the workers (episodes of 3 steps end inside the 4-step windows) against the same blocks
     of envs rolled forward in this process (``shac_reference``; the gradient shares are checked on toy envs in

@@ -194,10 +194,10 @@ def test_hybrid_hands_over_actor_critic_and_normalizer_when_asked():
     assert np.isfinite(evaluate_policy(env, hybrid.actor, hybrid.obs_normalizer, 4)["return_mean"])
 
 
-def _toy_hybrid(factory=None, **hybrid_kwargs) -> Hybrid:
+def _toy_hybrid(factory=None, lr_decay_steps=None, **hybrid_kwargs) -> Hybrid:
     """Hybrid on the point mass: 16 envs, 2 SHAC windows of 16 steps, then 2 PPO rollouts of 16 steps."""
     env = gym.make_vec(toy_envs.POINT_MASS_ID, num_envs=16)
-    shac_cfg = SHACConfig(num_envs=16, horizon=16, critic_iterations=4, seed=0)
+    shac_cfg = SHACConfig(num_envs=16, horizon=16, critic_iterations=4, seed=0, lr_decay_steps=lr_decay_steps)
     ppo_cfg = PPOConfig(num_envs=16, num_steps=16, num_env_steps=16 * 16 * 4, num_mini_batch=2, seed=0)
     return Hybrid(env, shac_cfg, ppo_cfg, HybridConfig(pretrain_steps=16 * 16 * 2, **hybrid_kwargs), factory)
 
@@ -298,12 +298,12 @@ def test_shac_in_workers_learns_point_mass():
 @pytest.mark.parametrize("fraction, decay_steps, expected", [(0.5, None, 0.5), (1.0, None, 0.0), (0.5, 16 * 16 * 8, 0.75)])
 def test_hybrid_hands_over_with_the_share_of_shacs_schedule_left(fraction, decay_steps, expected):
     """SHAC's rates at the hand-over: 1 - fraction of the initial ones by default; --lr-decay-steps overrides."""
-    hybrid = _toy_hybrid(pretrain_lr_decay_fraction=fraction)
-    hybrid.shac.cfg.lr_decay_steps = decay_steps or hybrid.shac.cfg.lr_decay_steps
+    hybrid = _toy_hybrid(lr_decay_steps=decay_steps, pretrain_lr_decay_fraction=fraction)
     hybrid.shac.learn()
-    assert hybrid.shac.actor_optimizer.param_groups[0]["lr"] == pytest.approx(
-        hybrid.shac.cfg.actor_lr * (1 - 16 * 16 / (hybrid.shac.cfg.lr_decay_steps)))
     assert hybrid.shac.cfg.lr_decay_steps == (decay_steps or 16 * 16 * 2 / fraction)
+    # the second (last) window's rate, and what is left of the schedule after it
+    assert hybrid.shac.actor_optimizer.param_groups[0]["lr"] == pytest.approx(
+        hybrid.shac.cfg.actor_lr * (1 - 16 * 16 / hybrid.shac.cfg.lr_decay_steps))
     assert 1 - 16 * 16 * 2 / hybrid.shac.cfg.lr_decay_steps == pytest.approx(expected)
     with pytest.raises(ValueError, match="pretrain_lr_decay_fraction"):
         HybridConfig(pretrain_lr_decay_fraction=0.0)
