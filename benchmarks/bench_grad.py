@@ -69,7 +69,7 @@ class Rollout:
         from taichi_swim.kernels.articulation import SimParams
         from taichi_swim.kernels.autodiff import DiffStepper
         from taichi_swim.kernels.water import WaterConfig
-        from taichi_swim.urdf import humanoid_spec
+        from taichi_swim.model.urdf import humanoid_spec
         spec = humanoid_spec()
         config = None if water == "none" else (
             WaterConfig(mode="flat") if water == "flat" else WaterConfig(mode="grid", resolution=int(water[4:])))

@@ -86,7 +86,7 @@ def worker(envs, threads: int, control_steps: int, seconds: float, barrier: bool
     from taichi_swim.kernels.articulation import Model, SimParams
     from taichi_swim.kernels.dynamics import Simulator
     from taichi_swim.kernels.state import Control, State, step
-    from taichi_swim.urdf import humanoid_spec
+    from taichi_swim.model.urdf import humanoid_spec
 
     os.environ.setdefault("TAICHI_SWIM_LOG", "error")   # the f64 -> f32 host copies warn on every compile
     taichi_swim.init("cpu", "float32", threads)
@@ -206,7 +206,7 @@ def mujoco_model(spec):
     import mujoco
 
     from taichi_swim.kernels.articulation import SimParams, reference_body_poses, self_collision_pairs, sphere_proxies
-    from taichi_swim.mjcf import spec_to_mjcf
+    from taichi_swim.model.mjcf import spec_to_mjcf
 
     params = SimParams()
     root = ET.fromstring(spec_to_mjcf(spec, timestep=DT, contact=True, limits=True))

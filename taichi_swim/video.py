@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from taichi_swim.render.renderer import Camera, Renderer, draw_overlay
-from taichi_swim.render.video import FORMATS, VideoRecorder
+from taichi_swim.render.encoder import FORMATS, VideoRecorder
 
 DEFAULT_ENV = "taichi_swim/HumanoidFloat-v0"
 CAMERAS = ("side", "front", "orbit")

@@ -1,7 +1,7 @@
 """Small hand-built models (ModelSpec) for physics tests."""
 import numpy as np
 
-from taichi_swim.model_spec import GEOM_BOX, REVOLUTE, ROOT_FIXED, ROOT_FREE, ModelSpec
+from taichi_swim.model.spec import GEOM_BOX, REVOLUTE, ROOT_FIXED, ROOT_FREE, ModelSpec
 
 
 def box_inertia(mass, size):

@@ -233,7 +233,7 @@ def test_config_file_video_hook_and_help(tmp_path, caplog, monkeypatch):
     action = policy(np.full((3, 2), 100.0, np.float32))
     assert action.shape == (3, 2) and np.abs(action).max() <= 1.0
 
-    for module in ("taichi_swim.video", "taichi_swim.render.video"):
+    for module in ("taichi_swim.video", "taichi_swim.render.encoder"):
         monkeypatch.setitem(sys.modules, module, None)  # makes the import fail
     assert not record_video(toy_envs.POINT_MASS_ID, {}, policy, tmp_path / "v.mp4")
     assert "video recording skipped" in caplog.text

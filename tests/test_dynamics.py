@@ -6,7 +6,7 @@ import taichi_swim
 from taichi_swim.kernels import pool
 from taichi_swim.kernels.articulation import Model, SimParams
 from taichi_swim.kernels.dynamics import Simulator
-from taichi_swim.urdf import humanoid_spec
+from taichi_swim.model.urdf import humanoid_spec
 
 from models import chain_spec
 
@@ -37,7 +37,7 @@ def test_mujoco_joint_accelerations_match():
     spec.joint_friction[:] = 0
     spec.joint_lower[:], spec.joint_upper[:] = -np.inf, np.inf
     mujoco = pytest.importorskip("mujoco")
-    from taichi_swim.mjcf import mujoco_qpos_qvel_maps, spec_to_mujoco_model
+    from taichi_swim.model.mjcf import mujoco_qpos_qvel_maps, spec_to_mujoco_model
     N, nj = 100, spec.num_dofs
     sim = Simulator(Model(spec, SimParams(**FREE)), num_envs=N, time_len=2)
     mj = spec_to_mujoco_model(spec, damping=False)

@@ -8,8 +8,8 @@ from taichi_swim.kernels import pool
 from taichi_swim.kernels.articulation import Model, SimParams
 from taichi_swim.kernels.dynamics import Simulator
 from taichi_swim.kernels.state import Control, State, step, update_bodies
-from taichi_swim.mjcf import mat_to_quat
-from taichi_swim.urdf import humanoid_spec
+from taichi_swim.model.spec import mat_to_quat
+from taichi_swim.model.urdf import humanoid_spec
 
 from models import box_inertia, chain_spec
 

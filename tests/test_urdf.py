@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from taichi_swim.model_spec import (GEOM_BOX, GEOM_CAPSULE, GEOM_CYLINDER, GEOM_MESH, GEOM_SPHERE, PRISMATIC,
+from taichi_swim.model.spec import (GEOM_BOX, GEOM_CAPSULE, GEOM_CYLINDER, GEOM_MESH, GEOM_SPHERE, PRISMATIC,
                                     REVOLUTE, ROOT_FIXED, ROOT_FREE)
-from taichi_swim.urdf import URDFError, box_inertia, humanoid_spec, load_urdf
+from taichi_swim.model.urdf import URDFError, box_inertia, humanoid_spec, load_urdf
 
 TABLE_DOFS = ["abdomen_z", "abdomen_y", "abdomen_x", "right_hip_x", "right_hip_z", "right_hip_y", "right_knee",
               "right_ankle_y", "right_ankle_x", "left_hip_x", "left_hip_z", "left_hip_y", "left_knee",
@@ -277,7 +277,7 @@ def test_massless_intermediate_with_massive_child_is_fine():
 
 
 mujoco = pytest.importorskip("mujoco")
-from taichi_swim.mjcf import mujoco_qpos_qvel_maps, spec_to_mujoco_model  # noqa: E402
+from taichi_swim.model.mjcf import mujoco_qpos_qvel_maps, spec_to_mujoco_model  # noqa: E402
 
 
 def _random_state(model, data, rng):

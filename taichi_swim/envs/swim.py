@@ -18,7 +18,7 @@ from .. import runtime
 from ..kernels import pool
 from ..kernels.articulation import SimParams
 from ..kernels.water import WaterConfig
-from ..urdf import humanoid_spec
+from ..model.urdf import humanoid_spec
 
 REWARD_TERMS = ("head_above_water", "head_clearance", "surface_distance", "rise", "upright", "forward_velocity",
                 "joint_velocity", "joint_limit", "torque", "alive")

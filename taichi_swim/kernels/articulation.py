@@ -27,7 +27,7 @@ import numpy as np
 import taichi as ti
 
 from .. import runtime
-from ..model_spec import REVOLUTE, ModelSpec
+from ..model.spec import REVOLUTE, ModelSpec
 
 
 @dataclass

@@ -9,8 +9,8 @@ import numpy as np
 import taichi as ti
 
 from .. import runtime
-from ..mjcf import mat_to_quat
-from ..model_spec import REVOLUTE
+from ..model.spec import mat_to_quat
+from ..model.spec import REVOLUTE
 from .articulation import Model
 from .spatial import (axis_angle, cross_force, cross_motion, force_to_parent, inertia_mul, inertia_to_parent, mm,
                       motion_to_child, mtv, mv, project_joint, quat_to_mat, rigid_inertia, rigid_momentum, sigmoid,

@@ -178,11 +178,11 @@ def plot_learning_curve(rows: list[dict], path) -> Path:
 def record_video(env_id: str, env_kwargs: dict, policy, path) -> bool:
     """Record ``policy`` (numpy obs (N, obs_dim) -> actions) to ``path`` with the package's video hook.
 
-    Imports ``record_video`` lazily from ``taichi_swim.video`` (or ``taichi_swim.render.video``) and calls it with the
+    Imports ``record_video`` lazily from ``taichi_swim.video`` (or ``taichi_swim.render.encoder``) and calls it with the
     same arguments. A missing hook or a failing recording logs a warning and returns False; training goes on.
     """
     reasons = []
-    for module in ("taichi_swim.video", "taichi_swim.render.video"):
+    for module in ("taichi_swim.video", "taichi_swim.render.encoder"):
         try:
             hook = getattr(importlib.import_module(module), "record_video")
         except Exception as exc:  # ImportError, AttributeError, or a broken module: never stop training for a video

@@ -1,4 +1,4 @@
-"""URDF -> :class:`~taichi_swim.model_spec.ModelSpec`.
+"""URDF -> :class:`~taichi_swim.model.spec.ModelSpec`.
 
 Parsing goes through yourdfpy; a light lxml pass in front of it checks what yourdfpy does not (well-formed XML,
 required attributes, joint types, link references, tree structure, geometry sizes, mesh files) so that every
@@ -28,10 +28,10 @@ import trimesh
 import yourdfpy
 from lxml import etree
 
-from .model_spec import (GEOM_BOX, GEOM_CAPSULE, GEOM_CYLINDER, GEOM_MESH, GEOM_SPHERE, PRISMATIC, REVOLUTE,
+from .spec import (GEOM_BOX, GEOM_CAPSULE, GEOM_CYLINDER, GEOM_MESH, GEOM_SPHERE, PRISMATIC, REVOLUTE,
                          ROOT_FIXED, ROOT_FREE, ModelSpec)
 
-HUMANOID_URDF = Path(__file__).resolve().parent / "assets" / "humanoid_box.urdf"  #: the packaged 23-DoF humanoid
+HUMANOID_URDF = Path(__file__).resolve().parent.parent / "assets" / "humanoid_box.urdf"  #: the packaged 23-DoF humanoid
 
 _MOVABLE = {"revolute": REVOLUTE, "continuous": REVOLUTE, "prismatic": PRISMATIC}
 _ROOT_ONLY = {"floating"}  # allowed only between a geometry-less root ("world") and its single child

@@ -104,3 +104,23 @@ class ModelSpec:
             raise ValueError("ModelSpec.joint_axis must be unit vectors")
         if np.any(self.geom_body < 0) or np.any(self.geom_body >= nb):
             raise ValueError("ModelSpec.geom_body refers to a body that does not exist")
+
+
+def mat_to_quat(R: np.ndarray) -> np.ndarray:
+    """(4,) unit quaternion (w, x, y, z) of a (3, 3) rotation matrix."""
+    R = np.asarray(R, dtype=np.float64)
+    t = np.trace(R)
+    if t > 0:
+        s = 2.0 * np.sqrt(1.0 + t)
+        q = [0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s]
+    else:
+        i = int(np.argmax(np.diag(R)))
+        j, k = (i + 1) % 3, (i + 2) % 3
+        s = 2.0 * np.sqrt(1.0 + R[i, i] - R[j, j] - R[k, k])
+        q = np.zeros(4)
+        q[0] = (R[k, j] - R[j, k]) / s
+        q[1 + i] = 0.25 * s
+        q[1 + j] = (R[j, i] + R[i, j]) / s
+        q[1 + k] = (R[k, i] + R[i, k]) / s
+    q = np.asarray(q, dtype=np.float64)
+    return q / np.linalg.norm(q)
