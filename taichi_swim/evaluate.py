@@ -16,9 +16,10 @@ from gymnasium.vector import AutoresetMode
 
 from taichi_swim.train.checkpoint import CheckpointError, CheckpointManager, load_checkpoint
 from taichi_swim.train.config import ConfigError, env_kwargs, make_env, settings_from_saved
+from taichi_swim.train.episodes import EpisodeStats, sum_means, to_numpy
 from taichi_swim.train.networks import GaussianActor
 from taichi_swim.train.normalization import ObsNormalizer
-from taichi_swim.train.rollout import add_sums, get_autoreset_mode, info_sums, to_numpy
+from taichi_swim.train.rollout import get_autoreset_mode
 
 METRICS = ("head_above_water", "head_height", "forward_velocity")
 
@@ -37,34 +38,25 @@ def evaluate_policy(env, actor: GaussianActor, normalizer: ObsNormalizer, num_tr
     quota = np.array([num_trajs // n + (i < num_trajs % n) for i in range(n)])
     finished = np.zeros(n, dtype=np.int64)
     pending = np.zeros(n, dtype=bool)
-    ep_return, ep_length = np.zeros(n), np.zeros(n, dtype=np.int64)
-    returns, lengths, sums = [], [], {}
+    episodes = EpisodeStats(n, keys=METRICS)
     low = torch.as_tensor(env.single_action_space.low, dtype=torch.float32)
     high = torch.as_tensor(env.single_action_space.high, dtype=torch.float32)
     obs, _ = env.reset(seed=seed)
     for _ in range(max_steps):
-        if len(returns) >= num_trajs:
+        if len(episodes.returns) >= num_trajs:
             break
         obs_t = torch.as_tensor(to_numpy(obs), dtype=torch.float32).reshape(n, -1)
         action = torch.clamp(actor.act(normalizer(obs_t), deterministic), low, high)
         obs, reward, term, trunc, info = env.step(action.numpy())
-        reward = to_numpy(reward).astype(np.float64).reshape(n)
-        valid = ~pending & (finished < quota)
-        done = (to_numpy(term).astype(bool) | to_numpy(trunc).astype(bool)).reshape(n) & valid
-        ep_return[valid] += reward[valid]
-        ep_length[valid] += 1
-        add_sums(sums, info_sums(info, valid, keys=METRICS))
-        for i in np.flatnonzero(done):
-            returns.append(float(ep_return[i]))
-            lengths.append(int(ep_length[i]))
-            finished[i] += 1
-            ep_return[i], ep_length[i] = 0.0, 0
+        done = episodes.update(reward, term, trunc, info, valid=~pending & (finished < quota))
+        finished += done
         pending = done if mode == AutoresetMode.NEXT_STEP else np.zeros(n, dtype=bool)
     else:
         raise RuntimeError(f"evaluation did not finish {num_trajs} episodes within {max_steps} steps")
+    returns, lengths, sums = episodes.pop()
     result = dict(num_trajs=len(returns), return_mean=float(np.mean(returns)), return_std=float(np.std(returns)),
                   length_mean=float(np.mean(lengths)), returns=returns)
-    result.update({k: s / c for k, (s, c) in sums.items() if c > 0})
+    result.update(sum_means(sums))
     return result
 
 

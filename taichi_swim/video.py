@@ -169,8 +169,9 @@ def _control_dt(base) -> float:
 
 
 def _rollout(env, policy, recorder: VideoRecorder, steps: int | None, episodes: int, source: _FrameSource,
-             seed: int | None, stats: dict, want_scenes: bool):
-    """Play ``episodes`` episodes, adding one overlaid frame per state to ``recorder``; yields the frame's
+             seed: int | None, stats, want_scenes: bool):
+    """Play ``episodes`` episodes, adding one overlaid frame per state to ``recorder`` and each episode to
+    ``stats`` (an ``EpisodeStats`` of one env; an episode that reaches ``steps`` ends there); yields the frame's
     ``Scene`` (or None unless ``want_scenes``) after adding each frame, so a consumer can export it."""
     base = getattr(env, "unwrapped", env)
     dt = _control_dt(base)
@@ -180,27 +181,20 @@ def _rollout(env, policy, recorder: VideoRecorder, steps: int | None, episodes: 
     act = policy or zero_policy(env.action_space)
     for episode in range(episodes):
         obs, _ = env.reset(seed=None if seed is None else seed + episode)
-        ret, reward, head = 0.0, 0.0, _initial_head_flag(base, obs)
-        head_steps = head_count = 0
+        reward, head = 0.0, _initial_head_flag(base, obs)
         for k in range(limit):
             # Frame k: the state after k steps, drawn before action k (never the post-reset state).
-            lines = [f"t {k * dt:6.2f} s", f"return {ret:8.3f}", f"reward {reward:+.3f}"]
+            lines = [f"t {k * dt:6.2f} s", f"return {stats.running_return[0]:8.3f}", f"reward {reward:+.3f}"]
             recorder.add(draw_overlay(source(k * dt), lines, head))
             yield base.scene(0) if want_scenes else None
             actions = np.asarray(act(np.asarray(obs, dtype=np.float32).reshape(1, -1)))
             obs, rew, term, trunc, info = env.step(actions.reshape(1, *env.single_action_space.shape))
             reward = float(np.asarray(rew).reshape(-1)[0])
-            ret += reward
             head = _head_flag(info)
-            if head is not None:
-                head_steps += 1
-                head_count += head
-            if bool(np.asarray(term).reshape(-1)[0]) or bool(np.asarray(trunc).reshape(-1)[0]):
+            if stats.update(rew, term, trunc, info)[0]:
                 break
-        stats["returns"].append(ret)
-        stats["lengths"].append(k + 1)
-        stats["head_steps"] += head_steps
-        stats["head_count"] += head_count
+        else:
+            stats.end_episode(0)
 
 
 def _check_args(path, steps, width, height, fps, episodes) -> Path:
@@ -225,7 +219,8 @@ def record_rollout(env, policy, path, steps=None, width=320, height=240, fps=48,
     if env.num_envs != 1:
         raise VideoError(f"the video env must have num_envs=1, got {env.num_envs}")
     source = _FrameSource(getattr(env, "unwrapped", env), width, height, camera)
-    stats = dict(returns=[], lengths=[], head_steps=0, head_count=0)
+    from taichi_swim.train.episodes import EpisodeStats, sum_means
+    stats = EpisodeStats(1, keys=("head_above_water",))
     exported = 0
     with VideoRecorder(path, fps=fps) as recorder:
         frames = _rollout(env, policy, recorder, None if steps is None else int(steps), int(episodes), source,
@@ -237,9 +232,9 @@ def record_rollout(env, policy, path, steps=None, width=320, height=240, fps=48,
             for _ in frames:
                 pass
     result = dict(path=path, frames=recorder.frames_written)
-    result["return"] = float(np.mean(stats["returns"]))
-    result.update(returns=stats["returns"], lengths=stats["lengths"],
-                  head_above_water=stats["head_count"] / stats["head_steps"] if stats["head_steps"] else None,
+    returns, lengths, sums = stats.pop()
+    result["return"] = float(np.mean(returns))
+    result.update(returns=returns, lengths=lengths, head_above_water=sum_means(sums).get("head_above_water"),
                   exported=exported)
     return result
 

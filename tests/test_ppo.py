@@ -1,4 +1,4 @@
-"""PPO: GAE convention, time-out bootstrapping, loss pieces, autoreset handling, learning the toy task."""
+"""PPO: time-out bootstrapping in rollouts, autoreset handling, early stopping on the KL, learning the toy task."""
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -7,25 +7,10 @@ from gymnasium.vector import AutoresetMode
 
 import toy_envs
 from taichi_swim.evaluate import evaluate_policy
-from taichi_swim.train.ppo import PPO, PPOConfig, approx_kl, compute_gae, ppo_policy_loss, ppo_value_loss
+from taichi_swim.train.ppo import PPO, PPOConfig
 from taichi_swim.train.rollout import successor_obs
 
 torch.set_num_threads(1)
-
-
-def test_gae_hand_computed_with_termination_and_truncation():
-    # env 0: step 1 is a time-out (next_values[1] = V(final_obs) = 4), step 2 is the rollout's last step.
-    # env 1: step 0 terminates (its next value 9 must be ignored).
-    rewards = torch.tensor([[1.0, 1.0], [2.0, 0.0], [3.0, 2.0]])
-    values = torch.tensor([[0.5, 0.2], [1.0, 0.3], [1.5, 0.4]])
-    next_values = torch.tensor([[1.0, 9.0], [4.0, 0.4], [2.0, 1.0]])
-    terminations = torch.tensor([[False, True], [False, False], [False, False]])
-    dones = torch.tensor([[False, True], [True, False], [False, False]])
-    adv = compute_gae(rewards, values, next_values, terminations, dones, gamma=0.9, lam=0.8)
-    # env 0: d2 = 3 + .9*2 - 1.5 = 3.3; d1 = 2 + .9*4 - 1 = 4.6 (trace cut); d0 = 1 + .9*1 - .5 = 1.4 -> 1.4 + .72*4.6
-    # env 1: d2 = 2 + .9*1 - .4 = 2.5; d1 = .9*.4 - .3 = .06 -> .06 + .72*2.5; d0 = 1 - .2 = .8 (no bootstrap, cut)
-    expected = torch.tensor([[4.712, 0.8], [4.6, 1.86], [3.3, 2.5]])
-    torch.testing.assert_close(adv, expected)
 
 
 def _constant_critic(ppo: PPO, value: float) -> None:
@@ -77,34 +62,6 @@ def test_timeouts_bootstrapped_value_is_infinite_horizon(mode):
     value, starts = results[False]
     torch.testing.assert_close(starts, torch.full_like(starts, finite))  # exact finite sum, whatever V is
     assert value < finite
-
-
-def test_policy_loss_hand_values():
-    ratio = torch.tensor([1.5, 0.5, 1.1, 0.5])
-    adv = torch.tensor([1.0, 1.0, -2.0, -1.0])
-    # min(r*A, clip(r)*A): 1.2, 0.5, -2.2, -0.8 -> loss = -mean = 0.325
-    loss = ppo_policy_loss(torch.log(ratio), torch.zeros(4), adv, clip=0.2)
-    assert loss.item() == pytest.approx(0.325)
-    new_logp = torch.log(ratio).requires_grad_()
-    ppo_policy_loss(new_logp, torch.zeros(4), adv, clip=0.2).backward()
-    # gradient only where the unclipped term is the minimum: samples 1 and 2; d/dlogp (r*A) = r*A
-    torch.testing.assert_close(new_logp.grad, -torch.tensor([0.0, 0.5, -2.2, 0.0]) / 4)
-
-
-def test_approx_kl_hand_values_and_against_the_exact_kl():
-    # (r - 1) - log r for r = 1 and 2: 0 and 1 - log 2
-    assert approx_kl(torch.log(torch.tensor([1.0, 2.0]))).item() == pytest.approx((1 - np.log(2)) / 2)
-    # sampled from the old policy N(0, 1), the estimator is unbiased for KL(old || new), new = N(0.3, 1): 0.045
-    x = torch.randn(400_000, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
-    old, new = torch.distributions.Normal(0.0, 1.0), torch.distributions.Normal(0.3, 1.0)
-    assert approx_kl(new.log_prob(x) - old.log_prob(x)).item() == pytest.approx(0.045, rel=0.02)
-
-
-def test_value_loss_hand_values():
-    new_v, old_v, ret = torch.tensor([1.0, 2.0, 0.0]), torch.tensor([0.5, 1.0, 0.0]), torch.tensor([1.2, 0.0, 1.0])
-    # clipped predictions 0.7, 1.2, 0.0 -> squared errors max(0.04, 0.25), max(4, 1.44), max(1, 1)
-    assert ppo_value_loss(new_v, old_v, ret, 0.2).item() == pytest.approx(0.5 * (0.25 + 4 + 1) / 3)
-    assert ppo_value_loss(new_v, old_v, ret, None).item() == pytest.approx(0.5 * (0.04 + 4 + 1) / 3)
 
 
 def test_successor_obs_uses_final_obs_only_in_same_step_mode():

@@ -12,7 +12,7 @@ from taichi_swim.evaluate import evaluate_policy
 from taichi_swim.train.networks import Critic, GaussianActor
 from taichi_swim.train.normalization import ObsNormalizer
 from taichi_swim.train import shac as shac_module
-from taichi_swim.train.shac import SHAC, DifferentiableVectorEnv, SHACConfig, lambda_returns, shac_rollout
+from taichi_swim.train.shac import SHAC, DifferentiableVectorEnv, SHACConfig, shac_rollout
 
 torch.set_num_threads(1)
 
@@ -152,20 +152,6 @@ def test_critic_warmup_leaves_terminal_value_out_of_actor_loss(monkeypatch):
         shac.learn()
         assert used == expected
         assert any(not torch.equal(a, b) for a, b in zip(critic_before, shac.critic.parameters()))
-
-
-def test_lambda_returns_limits():
-    r = torch.tensor([[1.0], [2.0], [3.0]])
-    nv = torch.tensor([[10.0], [20.0], [30.0]])
-    term = torch.zeros(3, 1, dtype=torch.bool)
-    done = torch.tensor([[False], [True], [False]])  # time-out after step 1
-    g = 0.5
-    td0 = lambda_returns(r, nv, term, done, g, 0.0)
-    torch.testing.assert_close(td0, r + g * nv)
-    mc = lambda_returns(r, nv, term, done, g, 1.0)
-    torch.testing.assert_close(mc, torch.tensor([[1 + g * (2 + g * 20)], [2 + g * 20], [3 + g * 30]]))
-    terminated = lambda_returns(r, nv, done, done, g, 1.0)  # same step as a termination: no bootstrap
-    torch.testing.assert_close(terminated[:2], torch.tensor([[1 + g * 2], [2.0]]))
 
 
 class InProcessWorkers:

@@ -23,9 +23,12 @@ import numpy as np
 import torch
 from gymnasium.vector import AutoresetMode
 
+from .episodes import EpisodeStats, episode_metrics, sum_means, to_numpy
+from .losses import approx_kl, compute_gae, ppo_policy_loss, ppo_value_loss
 from .networks import Critic, GaussianActor
 from .normalization import ObsNormalizer, RewardNormalizer
-from .rollout import WorkerRollouts, add_sums, get_autoreset_mode, info_sums, successor_obs, to_numpy
+from .rollout import WorkerRollouts, get_autoreset_mode, successor_obs
+from .trainer import Trainer
 
 
 @dataclass
@@ -119,61 +122,13 @@ def require(name: str, value, ok: bool, what: str) -> None:
         raise ValueError(f"{name} {what}, got {value!r}")
 
 
-# ----------------------------------------------------------------------------------------------- pure functions
-def compute_gae(rewards: torch.Tensor, values: torch.Tensor, next_values: torch.Tensor,
-                terminations: torch.Tensor, dones: torch.Tensor, gamma: float, lam: float) -> torch.Tensor:
-    """Generalised advantage estimates, all arguments and the result of shape (T, N).
-
-    Convention (step ``t`` is the transition s_t --a_t--> s_{t+1}, reward r_t):
-      - ``values[t]`` = V(s_t); ``next_values[t]`` = V(s_{t+1}) where s_{t+1} is the true successor, i.e. the
-        final observation (pre-reset) when the episode ended at step t;
-      - ``terminations[t]``: s_{t+1} is terminal, so it is not bootstrapped;
-      - ``dones[t]`` = terminated | truncated: the episode ended at t, so the trace stops there.
-    ``delta_t = r_t + gamma * (1 - terminations_t) * next_values_t - values_t`` and
-    ``A_t = delta_t + gamma * lam * (1 - dones_t) * A_{t+1}`` with ``A_T = 0`` (the last step is bootstrapped
-    through ``next_values``). A time-out is thus bootstrapped with gamma * V(final_obs), exactly as if that term
-    were added to its reward and the step treated as terminal. Returns are ``A + values``.
-    """
-    not_term = 1.0 - terminations.to(rewards.dtype)
-    not_done = 1.0 - dones.to(rewards.dtype)
-    deltas = rewards + gamma * not_term * next_values - values
-    adv = torch.zeros_like(rewards)
-    last = torch.zeros_like(rewards[0])
-    for t in reversed(range(rewards.shape[0])):
-        last = deltas[t] + gamma * lam * not_done[t] * last
-        adv[t] = last
-    return adv
-
-
-def ppo_policy_loss(new_logp: torch.Tensor, old_logp: torch.Tensor, adv: torch.Tensor, clip: float) -> torch.Tensor:
-    """Clipped surrogate ``-mean(min(ratio * adv, clip(ratio, 1 - clip, 1 + clip) * adv))``, ratio = exp(new - old)."""
-    ratio = torch.exp(new_logp - old_logp)
-    return -torch.min(ratio * adv, torch.clamp(ratio, 1.0 - clip, 1.0 + clip) * adv).mean()
-
-
-def ppo_value_loss(new_v: torch.Tensor, old_v: torch.Tensor, returns: torch.Tensor, clip: float | None) -> torch.Tensor:
-    """``0.5 * mean((new_v - returns)^2)``; with ``clip``, the elementwise max of that error and the error of
-    ``old_v + clamp(new_v - old_v, -clip, clip)`` (PPO2 value clipping)."""
-    err = (new_v - returns).square()
-    if clip is not None:
-        clipped = old_v + torch.clamp(new_v - old_v, -clip, clip)
-        err = torch.max(err, (clipped - returns).square())
-    return 0.5 * err.mean()
-
-
-def approx_kl(log_ratio: torch.Tensor) -> torch.Tensor:
-    """Approximate KL divergence ``mean((ratio - 1) - log ratio)`` of the new policy from the old, from the log
-    ratios ``new_logp - old_logp`` of actions sampled by the old policy (low-variance, non-negative estimator)."""
-    return (log_ratio.exp() - 1 - log_ratio).mean()
-
-
 # ------------------------------------------------------------------------------------------------------ agent
 MINIBATCH_KEYS = ("obs", "actions", "logp", "start_logp", "advantages", "returns", "values")
 UPDATE_STATS = ("policy_loss", "value_loss", "entropy", "approx_kl", "update_kl", "clipfrac", "grad_norm")
 """Per-minibatch statistics of ``PPO.update``, averaged over the update."""
 
 
-class PPO:
+class PPO(Trainer):
     """PPO trainer holding the actor, critic, normalisers, optimiser and the env's current observation.
 
     ``actor``/``critic``/``obs_normalizer`` may be passed in (hybrid hand-over); otherwise they are built from
@@ -182,6 +137,7 @@ class PPO:
     """
 
     algo = "ppo"
+    STATE_MODULES = ("reward_normalizer", "optimizer")
 
     def __init__(self, env, cfg: PPOConfig, actor: GaussianActor | None = None, critic: Critic | None = None,
                  obs_normalizer: ObsNormalizer | None = None, start_step: int = 0, start_iteration: int = 0,
@@ -209,10 +165,6 @@ class PPO:
         self.iteration = int(start_iteration)
         self.reset_env(cfg.seed)
 
-    @property
-    def end_step(self) -> int:
-        return self.start_step + self.cfg.num_env_steps
-
     def reset_env(self, seed: int | None) -> None:
         """Reset all envs and the per-episode bookkeeping (a rollout in flight in the workers is dropped)."""
         if self.rollouts is not None:
@@ -222,8 +174,7 @@ class PPO:
         if self.rollouts is not None:
             self.rollouts.restart(self._obs.numpy())
         self._pending_reset = np.zeros(self.num_envs, dtype=bool)  # NEXT_STEP: next step of these envs only resets
-        self._ep_return = np.zeros(self.num_envs)
-        self._ep_length = np.zeros(self.num_envs, dtype=np.int64)
+        self._episodes = EpisodeStats(self.num_envs, prefix="reward_")
         self.reward_normalizer.returns.zero_()
 
     def collect_rollout(self) -> dict:
@@ -241,7 +192,7 @@ class PPO:
         buf["advantages"] = compute_gae(buf["rewards"], buf["values"], buf["next_values"], terminal, buf["dones"],
                                         self.cfg.gamma, self.cfg.gae_lambda)
         buf["returns"] = buf["advantages"] + buf["values"]
-        buf["reward_terms"] = {k: s / n for k, (s, n) in raw["reward_terms"].items() if n > 0}
+        buf["reward_terms"] = sum_means(raw["reward_terms"])
         return buf
 
     def _collect_here(self) -> dict:
@@ -254,7 +205,6 @@ class PPO:
                    rewards=torch.zeros(T, N, dtype=torch.float64),
                    terminations=torch.zeros(T, N, dtype=torch.bool), dones=torch.zeros(T, N, dtype=torch.bool),
                    valid=torch.ones(T, N, dtype=torch.bool))
-        episodes, lengths, terms = [], [], {}
         for t in range(T):
             if self.update_obs_normalizer:
                 self.obs_normalizer.update(self._obs)
@@ -269,23 +219,17 @@ class PPO:
             reward = to_numpy(reward).astype(np.float64).reshape(N)
             term, trunc = to_numpy(term).astype(bool).reshape(N), to_numpy(trunc).astype(bool).reshape(N)
             valid = ~self._pending_reset
-            done = (term | trunc) & valid
+            done = self._episodes.update(reward, term, trunc, info, valid)
             succ = torch.as_tensor(successor_obs(next_obs, info, done, self.mode))
             buf["obs"][t], buf["next_obs"][t] = obs_n, self.obs_normalizer(succ)
             buf["actions"][t], buf["logp"][t], buf["rewards"][t] = action, logp, torch.as_tensor(reward)
             buf["terminations"][t], buf["dones"][t] = torch.as_tensor(term & valid), torch.as_tensor(done)
             buf["valid"][t] = torch.as_tensor(valid)
-            self._ep_return[valid] += reward[valid]
-            self._ep_length[valid] += 1
-            for i in np.flatnonzero(done):
-                episodes.append(self._ep_return[i])
-                lengths.append(self._ep_length[i])
-                self._ep_return[i], self._ep_length[i] = 0.0, 0
-            add_sums(terms, info_sums(info, valid, prefix="reward_"))
             if self.mode == AutoresetMode.NEXT_STEP:
                 self._pending_reset = done
             self._obs = torch.as_tensor(next_obs)
-        return dict(buf, episode_returns=episodes, episode_lengths=lengths, reward_terms=terms)
+        returns, lengths, terms = self._episodes.pop()
+        return dict(buf, episode_returns=returns, episode_lengths=lengths, reward_terms=terms)
 
     def _collect_in_workers(self) -> dict:
         """``_collect_here``'s output from a rollout the env workers collected (``WorkerRollouts``).
@@ -363,39 +307,15 @@ class PPO:
         steps = self.cfg.num_steps * self.num_envs
         self.global_step += steps
         self.iteration += 1
-        eps = buf["episode_returns"]
         metrics = dict(algo=self.algo, iteration=self.iteration, env_steps=self.global_step,
                        fps=steps / (time.perf_counter() - t0), lr=lr,
-                       episode_return=float(np.mean(eps)) if eps else float("nan"),
-                       episode_length=float(np.mean(buf["episode_lengths"])) if eps else float("nan"),
-                       episodes=len(eps), action_std=self.actor.log_std.exp().mean().item(), **stats)
+                       **episode_metrics(buf["episode_returns"], buf["episode_lengths"]),
+                       action_std=self.actor.log_std.exp().mean().item(), **stats)
         metrics.update(buf["reward_terms"])
         return metrics
 
     def learn(self, callback=None) -> None:
-        """Train until ``end_step``; ``callback(self, metrics)`` runs after every iteration."""
-        while self.global_step < self.end_step:
-            metrics = self.train_iteration()
-            if callback is not None:
-                callback(self, metrics)
+        """Train until ``end_step`` (see ``Trainer.learn``); no rollout is left in flight in the env workers."""
+        super().learn(callback)
         if self.rollouts is not None:
             self.rollouts.discard()
-
-    def state_dict(self) -> dict:
-        """Everything needed to continue training (tensors, dicts and numbers only)."""
-        return dict(algo=self.algo, global_step=self.global_step, start_step=self.start_step, iteration=self.iteration,
-                    actor=self.actor.state_dict(), actor_kwargs=self.actor.init_kwargs,
-                    critic=self.critic.state_dict(), critic_kwargs=self.critic.init_kwargs,
-                    obs_normalizer=self.obs_normalizer.state_dict(),
-                    reward_normalizer=self.reward_normalizer.state_dict(), optimizer=self.optimizer.state_dict())
-
-    def load_state_dict(self, state: dict) -> None:
-        """Restore a ``state_dict``; the envs are reset (seeded with seed + global_step)."""
-        self.actor.load_state_dict(state["actor"])
-        self.critic.load_state_dict(state["critic"])
-        self.obs_normalizer.load_state_dict(state["obs_normalizer"])
-        self.reward_normalizer.load_state_dict(state["reward_normalizer"])
-        self.optimizer.load_state_dict(state["optimizer"])
-        self.global_step, self.start_step = int(state["global_step"]), int(state["start_step"])
-        self.iteration = int(state["iteration"])
-        self.reset_env(self.cfg.seed + self.global_step)

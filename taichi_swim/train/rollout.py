@@ -15,11 +15,9 @@ import numpy as np
 import torch
 from gymnasium.vector import AutoresetMode
 
-def to_numpy(x) -> np.ndarray:
-    """numpy view of an env output (numpy array, torch tensor or scalar)."""
-    if isinstance(x, torch.Tensor):
-        return x.detach().cpu().numpy()
-    return np.asarray(x)
+from .episodes import EpisodeStats, merged_sums, to_numpy
+
+WORKER_SEED_STRIDE = 7919  # worker i of a run seeded s seeds torch with s * 7919 + i: no two (s, i) share a seed
 
 
 def get_autoreset_mode(env) -> AutoresetMode:
@@ -47,34 +45,6 @@ def successor_obs(next_obs: np.ndarray, info: dict, dones: np.ndarray, mode: Aut
     return out
 
 
-def info_sums(info: dict, valid: np.ndarray, keys=None, prefix: str | None = None) -> dict[str, tuple[float, int]]:
-    """(sum, count) over ``valid`` rows of per-env info entries (N,), selected by name or by ``prefix``.
-
-    Respects gymnasium's ``info["_key"]`` masks; non-numeric or differently shaped entries are skipped.
-    """
-    out = {}
-    for key, value in info.items():
-        if key.startswith("_") or not ((keys is not None and key in keys) or (prefix and key.startswith(prefix))):
-            continue
-        try:
-            arr = to_numpy(value).astype(np.float64)
-        except (TypeError, ValueError):
-            continue
-        if arr.shape != valid.shape:
-            continue
-        mask = valid & to_numpy(info.get("_" + key, np.ones_like(valid))).astype(bool)
-        out[key] = (float(arr[mask].sum()), int(mask.sum()))
-    return out
-
-
-def add_sums(acc: dict[str, list], sums: dict[str, tuple[float, int]]) -> None:
-    """Accumulate ``info_sums`` results into ``acc[key] = [sum, count]``."""
-    for key, (s, n) in sums.items():
-        a = acc.setdefault(key, [0.0, 0])
-        a[0] += s
-        a[1] += n
-
-
 # ------------------------------------------------------------------------------------ rollouts inside workers
 ROLLOUT_KEYS = ("obs", "next_obs", "actions", "logp", "rewards", "terminations", "dones")
 
@@ -100,7 +70,7 @@ def collect_in_worker(env, store: dict, job: dict) -> dict:
     n, T = env.num_envs, int(job["num_steps"])
     if job.get("obs") is not None:
         store["obs"] = torch.as_tensor(np.asarray(job["obs"], dtype=np.float32))
-        store["ep_return"], store["ep_length"] = np.zeros(n), np.zeros(n, dtype=np.int64)
+        store["episodes"] = EpisodeStats(n, prefix="reward_")
     if "obs" not in store:
         raise RuntimeError("collect_in_worker: the first job after a reset must carry the start observations")
     (actor, normalizer), obs = pickle.loads(job["policy"]), store["obs"]
@@ -109,9 +79,7 @@ def collect_in_worker(env, store: dict, job: dict) -> dict:
     out = dict(obs=np.empty((T, *obs.shape), np.float32), next_obs=np.empty((T, *obs.shape), np.float32),
                actions=np.empty((T, n, low.shape[0]), np.float32), logp=np.empty((T, n), np.float32),
                rewards=np.empty((T, n)), terminations=np.empty((T, n), bool), dones=np.empty((T, n), bool))
-    episodes, lengths, terms = [], [], {}
-    ep_return, ep_length = store["ep_return"], store["ep_length"]
-    all_valid = np.ones(n, dtype=bool)
+    episodes = store["episodes"]
     for t in range(T):
         with torch.no_grad():
             dist = actor.distribution(normalizer(obs))
@@ -125,16 +93,11 @@ def collect_in_worker(env, store: dict, job: dict) -> dict:
         out["obs"][t], out["next_obs"][t] = obs.numpy(), successor_obs(next_obs, info, done, mode)
         out["actions"][t], out["logp"][t] = action.numpy(), logp.numpy()
         out["rewards"][t], out["terminations"][t], out["dones"][t] = reward, term, done
-        ep_return += reward
-        ep_length += 1
-        for i in np.flatnonzero(done):
-            episodes.append(float(ep_return[i]))
-            lengths.append(int(ep_length[i]))
-            ep_return[i], ep_length[i] = 0.0, 0
-        add_sums(terms, info_sums(info, all_valid, prefix="reward_"))
+        episodes.update(reward, term, trunc, info)
         obs = torch.as_tensor(next_obs)
     store["obs"] = obs
-    out.update(episode_returns=episodes, episode_lengths=lengths, reward_terms=terms)
+    returns, lengths, terms = episodes.pop()
+    out.update(episode_returns=returns, episode_lengths=lengths, reward_terms=terms)
     return out
 
 
@@ -169,7 +132,7 @@ class WorkerRollouts:
         for i, (lo, hi) in enumerate(zip(offsets[:-1], offsets[1:])):
             start_obs = None if self._start_obs is None else self._start_obs[lo:hi]
             jobs.append(dict(policy=policy, num_steps=self.num_steps,
-                             seed=self.seed * 7919 + i, obs=start_obs))
+                             seed=self.seed * WORKER_SEED_STRIDE + i, obs=start_obs))
         self.env.run_async(collect_in_worker, jobs)
         self._start_obs = None
 
@@ -178,10 +141,7 @@ class WorkerRollouts:
         out = {key: np.concatenate([p[key] for p in parts], axis=1) for key in ROLLOUT_KEYS}
         out["episode_returns"] = [r for p in parts for r in p["episode_returns"]]
         out["episode_lengths"] = [n for p in parts for n in p["episode_lengths"]]
-        terms: dict[str, list] = {}
-        for p in parts:
-            add_sums(terms, {k: tuple(v) for k, v in p["reward_terms"].items()})
-        out["reward_terms"] = terms
+        out["reward_terms"] = merged_sums(p["reward_terms"] for p in parts)
         out["behaviour_normalizer"] = self._behaviour_normalizer
         return out
 

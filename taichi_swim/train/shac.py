@@ -28,10 +28,13 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from .episodes import EpisodeStats, add_sums, episode_metrics, info_sums, merged_sums, sum_means
+from .losses import lambda_returns, shac_actor_loss, shac_critic_loss
 from .networks import Critic, GaussianActor
 from .normalization import ObsNormalizer
-from .ppo import compute_gae, require
-from .rollout import add_sums, info_sums
+from .ppo import require
+from .rollout import WORKER_SEED_STRIDE
+from .trainer import Trainer
 
 
 @runtime_checkable
@@ -146,21 +149,11 @@ class SHACConfig:
         self.hidden_sizes = tuple(int(h) for h in self.hidden_sizes)
 
 
-def lambda_returns(rewards: torch.Tensor, next_values: torch.Tensor, terminations: torch.Tensor,
-                   dones: torch.Tensor, gamma: float, lam: float) -> torch.Tensor:
-    """TD(lambda) targets (T, N) from rewards and successor values only (conventions of ``compute_gae``).
-
-    ``G_t = r_t + gamma * [(1 - lam) V'_t + lam * G_{t+1}]`` with ``V'_t = (1 - term_t) * next_values_t``, and
-    ``G_t = r_t + gamma * V'_t`` when the episode ended at t or t is the window's last step.
-    """
-    values = torch.cat([torch.zeros_like(next_values[:1]), next_values[:-1]])  # V(s_t) = V'(s_{t-1}) where it matters
-    return compute_gae(rewards, values, next_values, terminations, dones, gamma, lam) + values
-
-
 def shac_rollout(env: DifferentiableVectorEnv, actor: GaussianActor, obs_normalizer: ObsNormalizer,
                  target_critic: Critic, obs: torch.Tensor, horizon: int, gamma: float,
-                 exploration_std: float = 0.0, update_normalizer: bool = True, terminal_value: bool = True) -> dict:
-    """Roll ``horizon`` differentiable steps from ``obs`` (N, obs_dim) and build the SHAC actor loss.
+                 exploration_std: float = 0.0, terminal_value: bool = True) -> dict:
+    """Roll ``horizon`` differentiable steps from ``obs`` (N, obs_dim), folding every step's observations into
+    ``obs_normalizer``, and build the SHAC actor loss (``losses.shac_actor_loss``).
 
     Returns ``actor_loss`` (scalar, with graph into the actor), detached (H, N) ``rewards``, ``next_values``
     (target-critic value of each successor, 0 after terminations), ``terminations``, ``dones``, the normalised
@@ -171,14 +164,10 @@ def shac_rollout(env: DifferentiableVectorEnv, actor: GaussianActor, obs_normali
     space = env.single_action_space
     low = torch.as_tensor(space.low, dtype=torch.float32)
     high = torch.as_tensor(space.high, dtype=torch.float32)
-    n = obs.shape[0]
-    discount = torch.ones(n)        # gamma^k since the start of the current segment
-    segment_return = torch.zeros(n)  # discounted reward since the start of the current segment (with graph)
-    loss = torch.zeros(())
+    rewards, next_values, dones = [], [], []     # with graph, for the loss
     out = {k: [] for k in ("obs", "raw_obs", "rewards", "next_values", "terminations", "dones", "infos")}
-    for t in range(horizon):
-        if update_normalizer:
-            obs_normalizer.update(obs)
+    for _ in range(horizon):
+        obs_normalizer.update(obs)
         obs_n = obs_normalizer(obs)
         action = actor(obs_n)
         if exploration_std > 0:
@@ -188,19 +177,17 @@ def shac_rollout(env: DifferentiableVectorEnv, actor: GaussianActor, obs_normali
         done = term | trunc
         successor = torch.where(done[:, None], info["final_obs"], next_obs) if bool(done.any()) else next_obs
         next_value = torch.where(term, torch.zeros(()), target_critic(obs_normalizer(successor)))
-        segment_return = segment_return + discount * reward
-        ends = done if t < horizon - 1 else torch.ones_like(done)
-        tail = gamma * discount * next_value if terminal_value else torch.zeros(())
-        loss = loss - torch.where(ends, segment_return + tail, torch.zeros(())).sum()
-        discount = torch.where(done, torch.ones(()), discount * gamma)
-        segment_return = torch.where(done, torch.zeros(()), segment_return)
+        rewards.append(reward)
+        next_values.append(next_value)
+        dones.append(done)
         for key, value in (("obs", obs_n), ("raw_obs", obs), ("rewards", reward), ("next_values", next_value),
                            ("terminations", term), ("dones", done)):
             out[key].append(value.detach())
         out["infos"].append(info)
         obs = next_obs
     result = {k: torch.stack(v) for k, v in out.items() if k != "infos"}
-    result.update(actor_loss=loss / (horizon * n), last_obs=obs, infos=out["infos"])
+    loss = shac_actor_loss(rewards, next_values, dones, gamma, terminal_value)
+    result.update(actor_loss=loss, last_obs=obs, infos=out["infos"])
     return result
 
 
@@ -247,12 +234,13 @@ def shac_window_in_worker(env, store: dict, job: dict) -> dict:
     return out
 
 
-class SHAC:
+class SHAC(Trainer):
     """SHAC trainer holding actor, critic, target critic, normaliser, optimisers and the env's current obs."""
 
     algo = "shac"
+    STATE_MODULES = ("target_critic", "actor_optimizer", "critic_optimizer")
 
-    def __init__(self, env, cfg: SHACConfig, start_step: int = 0, start_iteration: int = 0):
+    def __init__(self, env, cfg: SHACConfig):
         workers = getattr(env, "unwrapped", env)
         self.in_workers = callable(getattr(workers, "run_async", None))  # a ProcessVectorEnv: windows in its workers
         self.env, self.cfg = (workers if self.in_workers else as_differentiable(env)), cfg
@@ -268,13 +256,9 @@ class SHAC:
                                                 fused=True)
         self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), lr=cfg.critic_lr, betas=cfg.adam_betas,
                                                  fused=True)
-        self.start_step = self.global_step = int(start_step)
-        self.iteration = int(start_iteration)
+        self.start_step = self.global_step = 0
+        self.iteration = 0
         self.reset_env(cfg.seed)
-
-    @property
-    def end_step(self) -> int:
-        return self.start_step + self.cfg.num_env_steps
 
     def reset_env(self, seed: int | None) -> None:
         """Reset all envs and the per-episode bookkeeping (in the workers: with their next window, worker i with
@@ -283,11 +267,11 @@ class SHAC:
         if self.in_workers:
             self._obs = None
             self._worker_resets = [dict(seed=None if seed is None else seed + i, options=options,
-                                        noise_seed=(seed or 0) * 7919 + i) for i in range(len(self.env.sizes))]
+                                        noise_seed=(seed or 0) * WORKER_SEED_STRIDE + i)
+                                   for i in range(len(self.env.sizes))]
         else:
             self._obs = self.env.diff_reset(seed=seed, options=options).detach()
-        self._ep_return = np.zeros(self.num_envs)
-        self._ep_length = np.zeros(self.num_envs, dtype=np.int64)
+        self._episodes = EpisodeStats(self.num_envs)
 
     def _train_critic(self, obs: torch.Tensor, targets: torch.Tensor) -> float:
         cfg = self.cfg
@@ -295,7 +279,7 @@ class SHAC:
         losses = []
         for _ in range(cfg.critic_iterations):
             for idx in torch.randperm(obs.shape[0]).tensor_split(min(cfg.critic_num_mini_batch, obs.shape[0])):
-                loss = (self.critic(obs[idx]) - targets[idx]).square().mean()
+                loss = shac_critic_loss(self.critic(obs[idx]), targets[idx])
                 self.critic_optimizer.zero_grad()
                 loss.backward()
                 torch.nn.utils.clip_grad_norm_(self.critic.parameters(), cfg.critic_max_grad_norm)
@@ -325,24 +309,17 @@ class SHAC:
                                  cfg.gamma, cfg.gae_lambda)
         critic_loss = self._train_critic(roll["obs"], targets)
 
-        episodes, lengths = [], []
-        for reward, done in zip(roll["rewards"].numpy(), roll["dones"].numpy()):
-            self._ep_return += reward
-            self._ep_length += 1
-            for i in np.flatnonzero(done):
-                episodes.append(self._ep_return[i])
-                lengths.append(self._ep_length[i])
-                self._ep_return[i], self._ep_length[i] = 0.0, 0
+        for reward, done in zip(roll["rewards"], roll["dones"]):
+            self._episodes.update(reward, done)
+        returns, lengths, _ = self._episodes.pop()
         steps = cfg.horizon * self.num_envs
         self.global_step += steps
         self.iteration += 1
         metrics = dict(algo=self.algo, iteration=self.iteration, env_steps=self.global_step,
                        fps=steps / (time.perf_counter() - t0), lr=cfg.actor_lr * frac,
-                       episode_return=float(np.mean(episodes)) if episodes else float("nan"),
-                       episode_length=float(np.mean(lengths)) if episodes else float("nan"), episodes=len(episodes),
-                       actor_loss=roll["actor_loss"], critic_loss=critic_loss, actor_grad_norm=grad_norm,
+                       **episode_metrics(returns, lengths), actor_loss=roll["actor_loss"], critic_loss=critic_loss, actor_grad_norm=grad_norm,
                        target_value_mean=targets.mean().item())
-        metrics.update({k: s / n for k, (s, n) in roll["reward_terms"].items() if n > 0})
+        metrics.update(sum_means(roll["reward_terms"]))
         return metrics
 
     def _window(self, terminal_value: bool) -> dict:
@@ -373,35 +350,5 @@ class SHAC:
             self.obs_normalizer.update(raw_obs)
         for i, param in enumerate(self.actor.parameters()):
             param.grad = torch.from_numpy(np.sum([p["grads"][i] for p in parts], axis=0))
-        terms: dict[str, list] = {}
-        for p in parts:
-            add_sums(terms, {k: tuple(v) for k, v in p["reward_terms"].items()})
-        return dict(roll, actor_loss=sum(p["actor_loss"] for p in parts), reward_terms=terms)
-
-    def learn(self, callback=None) -> None:
-        """Train until ``end_step``; ``callback(self, metrics)`` runs after every iteration."""
-        while self.global_step < self.end_step:
-            metrics = self.train_iteration()
-            if callback is not None:
-                callback(self, metrics)
-
-    def state_dict(self) -> dict:
-        """Everything needed to continue training (tensors, dicts and numbers only)."""
-        return dict(algo=self.algo, global_step=self.global_step, start_step=self.start_step, iteration=self.iteration,
-                    actor=self.actor.state_dict(), actor_kwargs=self.actor.init_kwargs,
-                    critic=self.critic.state_dict(), critic_kwargs=self.critic.init_kwargs,
-                    target_critic=self.target_critic.state_dict(), obs_normalizer=self.obs_normalizer.state_dict(),
-                    actor_optimizer=self.actor_optimizer.state_dict(),
-                    critic_optimizer=self.critic_optimizer.state_dict())
-
-    def load_state_dict(self, state: dict) -> None:
-        """Restore a ``state_dict``; the envs are reset (seeded with seed + global_step)."""
-        self.actor.load_state_dict(state["actor"])
-        self.critic.load_state_dict(state["critic"])
-        self.target_critic.load_state_dict(state["target_critic"])
-        self.obs_normalizer.load_state_dict(state["obs_normalizer"])
-        self.actor_optimizer.load_state_dict(state["actor_optimizer"])
-        self.critic_optimizer.load_state_dict(state["critic_optimizer"])
-        self.global_step, self.start_step = int(state["global_step"]), int(state["start_step"])
-        self.iteration = int(state["iteration"])
-        self.reset_env(self.cfg.seed + self.global_step)
+        return dict(roll, actor_loss=sum(p["actor_loss"] for p in parts),
+                    reward_terms=merged_sums(p["reward_terms"] for p in parts))
