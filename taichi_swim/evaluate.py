@@ -8,14 +8,16 @@ steps), ``info["head_height"]`` (head centre above the local surface, m; negativ
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 
 import numpy as np
 import torch
 from gymnasium.vector import AutoresetMode
 
+from taichi_swim.envs.make import UnknownEnvError, make_env
 from taichi_swim.train.checkpoint import CheckpointError, CheckpointManager, load_checkpoint
-from taichi_swim.train.config import ConfigError, env_kwargs, make_env, settings_from_saved
+from taichi_swim.train.config import CONTROL_MODES, ConfigError, TrainConfig, init_taichi
 from taichi_swim.train.episodes import EpisodeStats, sum_means, to_numpy
 from taichi_swim.train.networks import GaussianActor
 from taichi_swim.train.normalization import ObsNormalizer
@@ -39,15 +41,12 @@ def evaluate_policy(env, actor: GaussianActor, normalizer: ObsNormalizer, num_tr
     finished = np.zeros(n, dtype=np.int64)
     pending = np.zeros(n, dtype=bool)
     episodes = EpisodeStats(n, keys=METRICS)
-    low = torch.as_tensor(env.single_action_space.low, dtype=torch.float32)
-    high = torch.as_tensor(env.single_action_space.high, dtype=torch.float32)
+    policy = numpy_policy(actor, normalizer, env.single_action_space, deterministic, seed)
     obs, _ = env.reset(seed=seed)
     for _ in range(max_steps):
         if len(episodes.returns) >= num_trajs:
             break
-        obs_t = torch.as_tensor(to_numpy(obs), dtype=torch.float32).reshape(n, -1)
-        action = torch.clamp(actor.act(normalizer(obs_t), deterministic), low, high)
-        obs, reward, term, trunc, info = env.step(action.numpy())
+        obs, reward, term, trunc, info = env.step(policy(to_numpy(obs)))
         done = episodes.update(reward, term, trunc, info, valid=~pending & (finished < quota))
         finished += done
         pending = done if mode == AutoresetMode.NEXT_STEP else np.zeros(n, dtype=bool)
@@ -58,6 +57,29 @@ def evaluate_policy(env, actor: GaussianActor, normalizer: ObsNormalizer, num_tr
                   length_mean=float(np.mean(lengths)), returns=returns)
     result.update(sum_means(sums))
     return result
+
+
+def numpy_policy(actor: GaussianActor, normalizer: ObsNormalizer, action_space=None, deterministic: bool = True,
+                 seed: int | None = 0):
+    """Numpy policy ``obs (N, obs_dim) -> actions (N, act_dim)`` of a trained actor and its observation normaliser:
+    the mean action, or (``deterministic=False``) a sample drawn with a private torch generator seeded by ``seed``;
+    clipped to ``action_space`` (a single or batched Box) when given. The normaliser is not updated."""
+    generator = torch.Generator()
+    if seed is not None:
+        generator.manual_seed(int(seed))
+    obs_dim, act_dim = actor.init_kwargs["obs_dim"], actor.init_kwargs["act_dim"]
+    if action_space is not None:
+        low = np.asarray(action_space.low, np.float32).reshape(-1, act_dim)[0]
+        high = np.asarray(action_space.high, np.float32).reshape(-1, act_dim)[0]
+
+    @torch.no_grad()
+    def policy(obs):
+        mean = actor(normalizer(torch.as_tensor(np.asarray(obs), dtype=torch.float32).reshape(-1, obs_dim)))
+        if not deterministic:
+            mean = mean + actor.log_std.exp() * torch.randn(mean.shape, generator=generator, dtype=mean.dtype)
+        action = mean.numpy()
+        return action if action_space is None else np.clip(action, low, high)
+    return policy
 
 
 def format_evaluation(result: dict) -> str:
@@ -92,7 +114,7 @@ def main(argv=None) -> int:
     parser.add_argument("--num-envs", type=int, default=None, help="parallel envs (default: min(num-trajs, 16))")
     parser.add_argument("--env-name", default=None, help="gymnasium id (default: the one the policy was trained on)")
     parser.add_argument("--using-torque-ctrl", type=int, choices=(0, 1), default=None,
-                        help="1: control_mode='torque', 0: 'position' (default: as in training; the water model "
+                        help="1: control_mode torque, 0: position (default: as in training; the water model "
                              "and env options are always those of training)")
     parser.add_argument("--seed", type=int, default=None, help="seed of the env resets")
     args = parser.parse_args(argv)
@@ -102,17 +124,18 @@ def main(argv=None) -> int:
     path = ckpts.final if args.iter is None else ckpts.path(args.iter)
     try:
         actor, normalizer, config = load_policy(path)
-        trained = settings_from_saved(config)
-        env_name = args.env_name or trained.run.env_name
-        kwargs = trained.env_kwargs     # control mode, water and env options as in training
-        kwargs.update(env_kwargs(args.using_torque_ctrl))
-        env = make_env(env_name, args.num_envs or min(args.num_trajs, 16), kwargs)
-    except (CheckpointError, ConfigError) as exc:
+        run = TrainConfig.from_saved(config).run    # env, control mode, water, env options and precision of training
+        run = dataclasses.replace(run, env_name=args.env_name or run.env_name,
+                                  control_mode=CONTROL_MODES.get(args.using_torque_ctrl, run.control_mode))
+        init_taichi(run.precision)
+        env = make_env(run.env_name, args.num_envs or min(args.num_trajs, 16), run.env_kwargs)
+    except (CheckpointError, ConfigError, UnknownEnvError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     result = evaluate_policy(env, actor, normalizer, args.num_trajs, deterministic=not args.non_det, seed=args.seed)
     env.close()
-    print(f"{path} ({'stochastic' if args.non_det else 'deterministic'}) on {env_name}: {format_evaluation(result)}")
+    print(f"{path} ({'stochastic' if args.non_det else 'deterministic'}) on {run.env_name}: "
+          f"{format_evaluation(result)}")
     return 0
 
 

@@ -16,13 +16,15 @@ blow-up), so the state after that step is already the next episode's start pose.
 the env ends the episode before ``steps`` (then ``frames`` < ``steps``). At the default 48 fps and the env's
 1/48 s control step the video plays in real time.
 
-``record_episode`` is the importable entry point; ``record_video(env_id, env_kwargs, policy, path)`` is the
-hook that ``taichi_swim.train.logging_utils.record_video`` imports for ``--video-every`` during training.
+``record_episode`` is the importable entry point; ``record_video(env_id, env_kwargs, policy, path)`` records one
+episode at the defaults (``taichi_swim.train.logging_utils.record_video`` calls it for ``--video-every``). The env
+kwargs and the Taichi set-up come from the training settings (``RunConfig.env_kwargs``, ``init_taichi``), the
+policy of a checkpoint from ``taichi_swim.evaluate.numpy_policy``.
 """
 from __future__ import annotations
 
 import argparse
-import json
+import dataclasses
 import math
 import sys
 from pathlib import Path
@@ -62,11 +64,11 @@ def make_video_env(env_id: str, env_kwargs: dict | None = None):
 
     Raises ``VideoError`` for an unknown id, invalid env kwargs or an env without ``render_frame``.
     """
-    from taichi_swim.train.config import ConfigError, make_env
+    from taichi_swim.envs.make import make_env
 
     try:
         env = make_env(env_id, 1, dict(env_kwargs or {}))
-    except (ConfigError, ValueError, TypeError) as exc:
+    except (ValueError, TypeError) as exc:
         raise VideoError(f"cannot build env {env_id!r} with {env_kwargs or {}}: {exc}") from exc
     base = getattr(env, "unwrapped", env)
     if not hasattr(base, "render_frame"):
@@ -101,30 +103,6 @@ def random_policy(action_space, seed: int | None = 0):
     return policy
 
 
-def checkpoint_policy(actor, normalizer, action_space=None, deterministic: bool = True, seed: int | None = 0):
-    """Numpy policy ``obs (N, obs_dim) -> actions (N, act_dim)`` of a trained ``GaussianActor``: the mean action,
-    or (``deterministic=False``) a sample drawn with a private torch generator seeded by ``seed``; clipped to
-    ``action_space`` (a single or batched Box) when given."""
-    import torch
-
-    generator = torch.Generator()
-    if seed is not None:
-        generator.manual_seed(int(seed))
-    obs_dim = actor.init_kwargs["obs_dim"]
-    low, high = _bounds(action_space) if action_space is not None else (None, None)
-
-    @torch.no_grad()
-    def policy(obs):
-        x = normalizer(torch.as_tensor(np.asarray(obs), dtype=torch.float32).reshape(-1, obs_dim))
-        mean = actor(x)
-        if not deterministic:
-            noise = torch.randn(mean.shape, generator=generator, dtype=mean.dtype)
-            mean = mean + actor.log_std.exp() * noise
-        action = mean.numpy()
-        return action if low is None else np.clip(action, low, high)
-    return policy
-
-
 # ----------------------------------------------------------------------------------------- recording
 def _head_flag(info: dict):
     """``info["head_above_water"]`` of env 0 as a bool, or None when the env does not report it."""
@@ -156,7 +134,7 @@ class _FrameSource:
     def __call__(self, t: float) -> np.ndarray:
         if self.renderer is None:
             return self.base.render_frame(0, self.width, self.height, self.camera)
-        torso = self.base.sim.get_q(0)[0, :3]
+        torso = self.base.state.q[0, :3].numpy()
         return self.renderer.render(self.base.scene(0), Camera.follow(torso, mode="orbit", t=t))
 
 
@@ -265,7 +243,7 @@ def record_episode(env_id, env_kwargs, policy, path, steps=None, width=320, heig
 
 
 def record_video(env_id: str, env_kwargs: dict, policy, path) -> dict:
-    """Training hook (``taichi_swim.train.logging_utils.record_video`` imports it): one episode of ``policy``
+    """One episode of ``policy`` for training's ``--video-every`` (``taichi_swim.train.logging_utils.record_video``):
     (numpy obs (N, obs_dim) -> actions) at the defaults of ``record_episode`` (320x240, 48 fps, side camera,
     the env's episode length, seed 0). Returns ``record_episode``'s result; errors propagate (the caller logs them).
     """
@@ -294,23 +272,6 @@ def find_checkpoint(load_dir, iteration: int | None = None) -> Path:
         if path.is_file():
             return path
     raise VideoError(f"no checkpoint in {str(load_dir)!r}: expected final.pt or latest.pt (or pass --iter N)")
-
-
-def _config_env_kwargs(config: dict) -> dict:
-    """Env kwargs a run's saved config implies (torque control, water model, extra env options)."""
-    from taichi_swim.train.config import env_kwargs
-
-    kwargs = env_kwargs(config.get("using_torque_ctrl"))
-    if config.get("water"):
-        kwargs["water"] = config["water"]
-    options = config.get("env_options")
-    if options:
-        try:
-            extra = json.loads(options) if isinstance(options, str) else dict(options)
-        except (ValueError, TypeError) as exc:
-            raise VideoError(f"checkpoint config env_options is not a JSON object: {exc}") from exc
-        kwargs.update(extra)
-    return kwargs
 
 
 def _check_dims(actor, env, path) -> None:
@@ -350,17 +311,6 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _init_precision(precision: str | None) -> None:
-    import dataclasses
-
-    from taichi_swim import runtime
-
-    if precision is None:
-        return
-    base = runtime.current() or runtime.RuntimeConfig()
-    runtime.init(**dataclasses.asdict(dataclasses.replace(base, precision=precision)))
-
-
 def _one_line(exc: BaseException) -> str:
     """The error's message on one line: a wrapped exception's multi-line text (torch's unpickling errors) is
     reduced to its type, anything else to its first line."""
@@ -380,7 +330,9 @@ def main(argv=None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # argparse already printed usage and the error (or --help)
         return int(exc.code or 0)
+    from taichi_swim.evaluate import load_policy, numpy_policy
     from taichi_swim.train.checkpoint import CheckpointError
+    from taichi_swim.train.config import CONTROL_MODES, ConfigError, RunConfig, TrainConfig, init_taichi
 
     try:
         for name in ("episodes", "width", "height"):
@@ -395,11 +347,8 @@ def main(argv=None) -> int:
             raise VideoError(f"--out {args.out!r}: unknown video extension {out.suffix!r}; use one of {FORMATS}")
         if args.load_dir is None and (args.iter is not None or args.non_det):
             raise VideoError("--iter and --non-det need --load-dir")
-        _init_precision(args.precision)
-        config, actor, label = {}, None, f"{args.policy} policy"
+        config, actor, label = None, None, f"{args.policy} policy"
         if args.load_dir is not None:
-            from taichi_swim.evaluate import load_policy
-
             ckpt = find_checkpoint(args.load_dir, args.iter)
             try:
                 actor, normalizer, config = load_policy(ckpt)
@@ -408,18 +357,19 @@ def main(argv=None) -> int:
             except (KeyError, TypeError, ValueError, RuntimeError) as exc:  # a valid file whose networks do not load
                 raise VideoError(f"checkpoint {ckpt}: cannot build the policy: {type(exc).__name__}: {exc}") from exc
             label = f"{ckpt} ({'stochastic' if args.non_det else 'deterministic'})"
-        env_id = resolve_env_id(args.env_name or config.get("env_name"))
-        kwargs = _config_env_kwargs(config)
-        if args.using_torque_ctrl is not None:
-            kwargs["control_mode"] = "torque" if args.using_torque_ctrl else "position"
-        if args.water is not None:
-            kwargs["water"] = args.water
+        # the training run's env settings (control mode, water, env options, precision), else the defaults
+        run = TrainConfig.from_saved(config).run if config is not None else RunConfig()
+        run = dataclasses.replace(run, env_name=resolve_env_id(args.env_name or run.env_name),
+                                  control_mode=CONTROL_MODES.get(args.using_torque_ctrl, run.control_mode),
+                                  water=args.water or run.water, precision=args.precision or run.precision)
+        init_taichi(run.precision)
+        env_id, kwargs = run.env_name, run.env_kwargs
         env = make_video_env(env_id, kwargs)
         try:
             if actor is not None:
                 _check_dims(actor, env, ckpt)
-                policy = checkpoint_policy(actor, normalizer, env.single_action_space,
-                                           deterministic=not args.non_det, seed=args.seed)
+                policy = numpy_policy(actor, normalizer, env.single_action_space, deterministic=not args.non_det,
+                                      seed=args.seed)
             elif args.policy == "random":
                 policy = random_policy(env.single_action_space, args.seed)
             else:
@@ -429,7 +379,7 @@ def main(argv=None) -> int:
                                     export_dir=args.export_dir)
         finally:
             env.close()
-    except (VideoError, CheckpointError, OSError) as exc:  # OSError: e.g. an output directory we cannot create
+    except (VideoError, CheckpointError, ConfigError, OSError) as exc:  # OSError: e.g. an output directory we cannot create
         print(f"error: {_one_line(exc)}", file=sys.stderr)
         return 2
     head = result["head_above_water"]

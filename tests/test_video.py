@@ -13,6 +13,7 @@ import trimesh
 
 from taichi_swim.envs import SwimVectorEnv
 from taichi_swim.train.checkpoint import CheckpointManager
+from taichi_swim.train.config import RunConfig, TrainConfig
 from taichi_swim.train.logging_utils import record_video as training_hook
 from taichi_swim.train.networks import Critic, GaussianActor
 from taichi_swim.train.normalization import ObsNormalizer
@@ -142,7 +143,7 @@ def _save_policy(directory, bias: float) -> None:
     trainer = types.SimpleNamespace(algo="ppo", global_step=8, iteration=1, actor=actor,
                                     critic=Critic(obs_dim, hidden_sizes=(8,)), obs_normalizer=ObsNormalizer(obs_dim),
                                     state_dict=lambda: {})
-    config = dict(env_name=ENV_ID, using_torque_ctrl=None, water="flat", algo="ppo")
+    config = TrainConfig(run=RunConfig(algo="ppo", env_name=ENV_ID, water="flat")).sections()
     CheckpointManager(directory).save(trainer, config)
 
 

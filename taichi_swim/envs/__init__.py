@@ -6,6 +6,7 @@
 """
 from gymnasium.envs.registration import register, registry
 
+from .make import make_env
 from .processes import ProcessVectorEnv, make_vector_env
 from .swim import REWARD_PRESETS, REWARD_TERMS, SwimConfig, SwimEnv, SwimVectorEnv
 

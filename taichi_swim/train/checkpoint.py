@@ -5,8 +5,12 @@ A checkpoint is a dict of tensors, dicts, lists, numbers and strings::
     format, version, algo, global_step, iteration,
     actor, actor_kwargs, critic, critic_kwargs, obs_normalizer   # what evaluation needs
     trainer                                                      # trainer.state_dict(): optimisers, normalisers ...
-    config                                                       # flat dict of the run's settings
+    config                                                       # the run's settings per section (below)
     rng                                                          # torch, numpy and python RNG states
+
+``config`` is ``TrainConfig.sections()`` of ``taichi_swim.train.config``: ``{"run": {...}, "ppo": {...}, "shac":
+{...}, "hybrid": {...}}``, each the ``dataclasses.asdict`` of its section (tuples stored as lists). Version 1 files
+hold the settings in one flat dict; this code reads version 2 only.
 
 Files are written to a temporary file in the same directory and moved into place with ``os.replace``, so an
 interrupted save never leaves a partial file under a checkpoint name. ``CheckpointManager`` writes periodic
@@ -24,7 +28,7 @@ import numpy as np
 import torch
 
 FORMAT = "taichi_swim.train.checkpoint"
-VERSION = 1
+VERSION = 2          # 1: settings in one flat dict; 2: settings per section
 REQUIRED_KEYS = ("format", "version", "algo", "global_step", "iteration", "actor", "actor_kwargs", "critic",
                  "critic_kwargs", "obs_normalizer", "trainer", "config", "rng")
 
@@ -54,7 +58,8 @@ def set_rng_state(state: dict) -> None:
 
 
 def make_payload(trainer, config: dict) -> dict:
-    """Checkpoint dict of a trainer (``PPO``, ``SHAC`` or ``Hybrid``) and the run's flat ``config``."""
+    """Checkpoint dict of a trainer (``PPO``, ``SHAC`` or ``Hybrid``) and the run's ``config`` (settings per
+    section)."""
     return dict(format=FORMAT, version=VERSION, algo=trainer.algo, global_step=int(trainer.global_step),
                 iteration=int(trainer.iteration), actor=trainer.actor.state_dict(),
                 actor_kwargs=dict(trainer.actor.init_kwargs), critic=trainer.critic.state_dict(),
@@ -109,7 +114,9 @@ def load_checkpoint(path) -> dict:
         found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
         raise CheckpointError(f"checkpoint {path}: wrong format (found {found!r}, expected {FORMAT!r})")
     if payload.get("version") != VERSION:
-        raise CheckpointError(f"checkpoint {path}: unsupported version {payload.get('version')!r} "
+        found = payload.get("version")
+        detail = " (its settings are stored flat, not per section)" if found == 1 else ""
+        raise CheckpointError(f"checkpoint {path}: unsupported version {found!r}{detail} "
                               f"(this code reads version {VERSION})")
     missing = [k for k in REQUIRED_KEYS if k not in payload]
     if missing:

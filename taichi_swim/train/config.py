@@ -1,386 +1,340 @@
-"""Command line, config files and env construction for ``python -m taichi_swim.train``.
+"""Settings of ``python -m taichi_swim.train``: one dataclass per section, read from flags by tyro.
 
-Every field of ``RunConfig``, ``PPOConfig``, ``SHACConfig`` and ``HybridConfig`` is a flag ``--field-name`` whose help
-is the field's docstring (read with ``ast`` from the source). A name shared by several dataclasses (``num_envs``,
-``seed``, ``gamma`` ...) sets all of them. ``--config FILE`` (JSON or TOML) takes the same keys (dashes or
-underscores, aliases such as ``num_processes``). Precedence: defaults < resumed checkpoint's config < file < flags.
-Checkpoints store the settings flat (``Settings.flat``); a shared key whose sections hold different values is also
-stored per section as ``section.key``, which a file or flag giving the key overrides.
+``TrainConfig`` holds the sections ``run`` (run-wide: algorithm, env, env count, budget, seed, networks, output),
+``ppo`` (``PPOConfig``), ``shac`` (``SHACConfig``) and ``hybrid`` (``HybridConfig``). tyro turns every field into a
+flag whose help is the field's docstring: run-wide ones are plain (``--env-name``, ``--seed``), the others carry
+their section (``--ppo.clip-param``, ``--shac.horizon``, ``--hybrid.pretrain-steps``). The course assignment's PPO
+flags are aliases: ``--num-processes`` (``--num-envs``), ``--num-steps``, ``--lr``, ``--entropy-coef``,
+``--ppo-epoch``, ``--num-mini-batch``, ``--clip-param`` (``--ppo.*``) and ``--using-torque-ctrl 1|0``
+(``--control-mode torque|position``).
+
+A run-wide setting exists once, in ``RunConfig``; ``TrainConfig.resolved`` copies it into the sections whose
+trainers read it (``RUN_WIDE``). ``--config FILE`` (JSON or TOML) takes the same settings: run-wide keys at the top
+(or in a ``run`` table), the others in ``ppo``, ``shac`` and ``hybrid`` tables. Precedence: defaults < resumed
+checkpoint < file < flags. Checkpoints store ``TrainConfig.sections()``: ``dataclasses.asdict`` of each section.
 """
 from __future__ import annotations
 
 import argparse
-import ast
 import dataclasses
-import importlib
-import inspect
 import json
-import logging
 import os
-import textwrap
 import tomllib
+import types
 import typing
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Annotated, Literal
+
+import tyro
 
 from .hybrid import HybridConfig
-from .networks import ACTIVATIONS
 from .ppo import PPOConfig, require
 from .shac import SHACConfig
 
-log = logging.getLogger(__name__)
-
 DEFAULT_ENV = "taichi_swim/HumanoidFloat-v0"
-ALGOS = ("ppo", "grad", "hybrid")
-ALIASES = {"num_processes": "num_envs"}  # course-assignment names -> field names
-TORQUE_CONTROL_BY_DEFAULT = {DEFAULT_ENV}    # trained with torque control unless --using-torque-ctrl 0
+ALGOS = ("ppo", "shac", "hybrid")
+ALGO_ALIASES = {"grad": "shac"}
+CONTROL_MODES = {1: "torque", 0: "position"}         # --using-torque-ctrl 1|0
+TORQUE_CONTROL_BY_DEFAULT = {DEFAULT_ENV}             # control_mode "torque" unless set otherwise
+# run-wide settings that the trainers read from their own config: TrainConfig.resolved copies them there
+RUN_WIDE = ("num_envs", "num_env_steps", "seed", "use_linear_lr_decay", "hidden_sizes", "activation")
 
 
 class ConfigError(ValueError):
     """Invalid setting; the message names the key."""
 
 
+def _alias(*flags: str):
+    return tyro.conf.arg(aliases=flags)
+
+
 @dataclass
 class RunConfig:
-    """Run-level settings (what to train, where to write, how to log)."""
+    """Run-wide settings: what to train on, for how long, and where the outputs go."""
 
-    algo: str = "hybrid"
-    """training algorithm: ppo, grad (SHAC through the differentiable simulator) or hybrid (SHAC for
-    --pretrain-steps, then PPO, both on the env workers); on HumanoidFloat the hybrid needed 1.7-2x fewer
-    env steps than PPO alone for ~90 % head up and about the same wall clock (README)"""
+    algo: Literal["ppo", "shac", "hybrid", "grad"] = "hybrid"
+    """ppo, shac (policy gradients through the differentiable simulator; grad: same) or hybrid (shac, then ppo)"""
     env_name: str = DEFAULT_ENV
     """gymnasium id of the task ('module:Id' imports module first)"""
+    num_envs: Annotated[int, _alias("--num-processes")] = 64
+    """number of parallel envs (of the hybrid's ppo phase; its shac phase: --hybrid.pretrain-num-envs)"""
+    num_env_steps: int | None = None
+    """env steps of the whole run, all envs together (unset: 2500000 for ppo and hybrid, 1000000 for shac)"""
+    seed: int = 1
+    """seed of torch and of the env resets (the final evaluation resets with seed + 10000)"""
+    use_linear_lr_decay: bool = True
+    """decay the learning rates linearly to 0 (ppo over its env steps, shac over --shac.lr-decay-steps)"""
+    hidden_sizes: tuple[int, ...] = (64, 64)
+    """hidden layer sizes of the actor and critic MLPs"""
+    activation: Literal["tanh", "relu", "elu"] = "tanh"
+    """hidden activation of the actor and critic MLPs"""
+    control_mode: Annotated[Literal["torque", "position", 1, 0] | None, _alias("--using-torque-ctrl")] = None
+    """torque or position control (1, 0: same); unset: torque for HumanoidFloat-v0, else the env's default"""
+    water: Literal["grid", "flat"] | None = None
+    """water model: grid (simulated height-field surface) or flat (fixed plane); unset: the env's default"""
+    env_options: str | None = None
+    """further env constructor kwargs, a JSON object, e.g. '{"mass_scale": 1.05, "grid_resolution": 48}'"""
     save_dir: str = "trained-models"
     """directory for checkpoints, logs, TensorBoard events and the learning curve"""
-    using_torque_ctrl: int | None = None
-    """1: env kwarg control_mode='torque', 0: control_mode='position'; unset: 1 for taichi_swim/HumanoidFloat-v0
-    (position control moves a target at most 0.03 rad per control step, 1.44 rad/s, too slow to lift the head out
-    of the water within the 5 s episode: README), the env's default for other envs"""
-    water: str | None = None
-    """env water model: grid (simulated free surface) or flat (the assignment's plane); unset: the env's default"""
-    env_options: str | None = None
-    """extra env constructor kwargs as JSON, e.g. '{"mass_scale": 1.05, "grid_resolution": 48}'"""
     eval_episodes: int = 10
-    """episodes of the deterministic evaluation at the end (0 = skip)"""
+    """episodes of the deterministic evaluation at the end (0: none)"""
     checkpoint_every: int = 10
-    """iterations between periodic checkpoints ckpt_{iter:06d}.pt (0 = only latest/final at the end)"""
+    """iterations between checkpoints ckpt_{iteration:06d}.pt (0: only latest.pt and final.pt at the end)"""
     video_every: int = 0
-    """iterations between videos recorded with taichi_swim's video hook (0 = never)"""
+    """iterations between videos of the policy, <save-dir>/videos/iter_{iteration:06d}.mp4 (0: none)"""
     log_interval: int = 1
     """iterations between console lines (the CSV and TensorBoard get every iteration)"""
     env_workers: int | None = None
-    """processes stepping the envs (taichi_swim envs), each with one Taichi thread and a block of the envs; SHAC
-    (grad, hybrid's SHAC phase) then runs each window's differentiable rollout and backward pass in the workers;
-    unset: one per CPU core. 2 workers stepped 64 envs 2.4x faster than one process with 2 Taichi threads, and ran
-    SHAC's windows 1.81x faster than one process (benchmarks/bench_shac.py, README)"""
+    """processes stepping a taichi_swim env's blocks of envs, one Taichi thread each (unset: one per CPU core)"""
     threads: int | None = None
-    """CPU threads for Taichi and torch (unset: Taichi keeps its set-up, else uses all cores for ppo and 1 thread
-    for grad and hybrid, whose differentiable kernels run their loops on the calling thread up to 256 envs; torch
-    uses 1 thread, the fastest for small MLPs)"""
-    precision: str | None = None
-    """Taichi floating-point precision: float32 or float64 (unset: keep an existing Taichi set-up, else float32)"""
+    """CPU threads of Taichi and torch (unset: torch 1; Taichi all cores for ppo, 1 for shac and hybrid)"""
+    precision: Literal["float32", "float64"] | None = None
+    """Taichi floating-point precision (unset: keep an existing Taichi set-up, else float32)"""
     progress: bool = True
-    """show a tqdm progress bar with FPS and ETA"""
+    """show a progress bar with FPS and ETA"""
     tensorboard: bool = True
-    """write TensorBoard events to <save_dir>/tb"""
+    """write TensorBoard events to <save-dir>/tb"""
 
     def __post_init__(self):
+        self.algo = ALGO_ALIASES.get(self.algo, self.algo)
         require("algo", self.algo, self.algo in ALGOS, f"must be one of {list(ALGOS)}")
-        require("precision", self.precision, self.precision in (None, "float32", "float64"),
-                "must be float32 or float64")
-        require("using_torque_ctrl", self.using_torque_ctrl, self.using_torque_ctrl in (None, 0, 1), "must be 0 or 1")
-        if self.using_torque_ctrl is None and self.env_name in TORQUE_CONTROL_BY_DEFAULT:
-            self.using_torque_ctrl = 1
+        self.control_mode = CONTROL_MODES.get(self.control_mode, self.control_mode)
+        require("control_mode", self.control_mode, self.control_mode in (None, "torque", "position"),
+                "must be torque or position")
         require("env_name", self.env_name, bool(self.env_name), "must not be empty")
         require("water", self.water, self.water in (None, "grid", "flat"), "must be grid or flat")
+        require("precision", self.precision, self.precision in (None, "float32", "float64"),
+                "must be float32 or float64")
         if self.env_options:
             try:
                 options = json.loads(self.env_options)
             except json.JSONDecodeError as exc:
                 raise ConfigError(f"env_options: not valid JSON ({exc})") from None
             require("env_options", self.env_options, isinstance(options, dict), "must be a JSON object")
+        require("num_envs", self.num_envs, self.num_envs >= 1, "must be a positive integer")
+        require("num_env_steps", self.num_env_steps, self.num_env_steps is None or self.num_env_steps >= 1,
+                "must be a positive integer")
         for name in ("eval_episodes", "checkpoint_every", "video_every"):
             require(name, getattr(self, name), getattr(self, name) >= 0, "must be >= 0")
         require("log_interval", self.log_interval, self.log_interval >= 1, "must be >= 1")
         require("threads", self.threads, self.threads is None or self.threads >= 1, "must be >= 1")
-        taichi_env = self.env_name.startswith("taichi_swim/")
-        if self.env_workers is None:
-            self.env_workers = (os.cpu_count() or 1) if taichi_env else 1
-        require("env_workers", self.env_workers, isinstance(self.env_workers, int) and self.env_workers >= 1,
+        require("env_workers", self.env_workers, self.env_workers is None or self.env_workers >= 1,
                 "must be a positive integer")
-        if self.env_workers > 1:
-            require("env_workers", self.env_workers, taichi_env, f"must be 1 for {self.env_name} (not a taichi_swim env)")
-
-
-SECTIONS = {"run": RunConfig, "ppo": PPOConfig, "shac": SHACConfig, "hybrid": HybridConfig}
-
-
-@dataclass
-class Settings:
-    """Resolved settings of one run."""
-
-    run: RunConfig
-    ppo: PPOConfig
-    shac: SHACConfig
-    hybrid: HybridConfig
-    flat: dict            #: every key -> value (what checkpoints store as ``config``)
-    resume: bool = False
-
-    @property
-    def num_env_steps(self) -> int:
-        return self.shac.num_env_steps if self.run.algo == "grad" else self.ppo.num_env_steps
+        self.hidden_sizes = tuple(int(h) for h in self.hidden_sizes)
 
     @property
     def env_kwargs(self) -> dict:
-        kwargs = env_kwargs(self.run.using_torque_ctrl)
-        if self.run.water is not None:
-            kwargs["water"] = self.run.water
-        if self.run.env_options:
-            kwargs.update(json.loads(self.run.env_options))
+        """Env constructor kwargs of these settings (control mode, water model, env options)."""
+        kwargs = {}
+        control_mode = self.control_mode or ("torque" if self.env_name in TORQUE_CONTROL_BY_DEFAULT else None)
+        if control_mode is not None:
+            kwargs["control_mode"] = control_mode
+        if self.water is not None:
+            kwargs["water"] = self.water
+        if self.env_options:
+            kwargs.update(json.loads(self.env_options))
         return kwargs
 
 
-def field_docs(cls) -> dict[str, str]:
-    """``{field: docstring}`` from the string literal right after each annotated field in ``cls``'s source."""
-    tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
-    body = tree.body[0].body
-    docs = {}
-    for node, nxt in zip(body, body[1:]):
-        if (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name) and isinstance(nxt, ast.Expr)
-                and isinstance(nxt.value, ast.Constant) and isinstance(nxt.value.value, str)):
-            docs[node.target.id] = " ".join(nxt.value.value.split())
-    return docs
+# The sections as flags: the course assignment's names as aliases, the RUN_WIDE fields hidden (set from RunConfig).
+@dataclass
+class PPOSettings(PPOConfig):
+    num_steps: Annotated[int, _alias("--num-steps")] = PPOConfig.num_steps
+    lr: Annotated[float, _alias("--lr")] = PPOConfig.lr
+    entropy_coef: Annotated[float, _alias("--entropy-coef")] = PPOConfig.entropy_coef
+    ppo_epoch: Annotated[int, _alias("--ppo-epoch")] = PPOConfig.ppo_epoch
+    num_mini_batch: Annotated[int, _alias("--num-mini-batch")] = PPOConfig.num_mini_batch
+    clip_param: Annotated[float, _alias("--clip-param")] = PPOConfig.clip_param
+    num_envs: tyro.conf.Suppress[int] = PPOConfig.num_envs
+    num_env_steps: tyro.conf.Suppress[int] = PPOConfig.num_env_steps
+    seed: tyro.conf.Suppress[int] = PPOConfig.seed
+    use_linear_lr_decay: tyro.conf.Suppress[bool] = PPOConfig.use_linear_lr_decay
+    hidden_sizes: tyro.conf.Suppress[tuple[int, ...]] = PPOConfig.hidden_sizes
+    activation: tyro.conf.Suppress[str] = PPOConfig.activation
 
 
 @dataclass
-class Option:
-    """One settable key: its type, default per section and help."""
-
-    name: str
-    type: object
-    sections: list[str]
-    defaults: list
-    help: str
-
-
-def options() -> dict[str, Option]:
-    """All keys of all sections, in declaration order."""
-    out: dict[str, Option] = {}
-    for section, cls in SECTIONS.items():
-        hints, docs = typing.get_type_hints(cls), field_docs(cls)
-        for f in dataclasses.fields(cls):
-            if f.name in out:
-                out[f.name].sections.append(section)
-                out[f.name].defaults.append(f.default)
-            else:
-                out[f.name] = Option(f.name, hints[f.name], [section], [f.default], docs.get(f.name, ""))
-    return out
+class SHACSettings(SHACConfig):
+    num_envs: tyro.conf.Suppress[int] = SHACConfig.num_envs
+    num_env_steps: tyro.conf.Suppress[int] = SHACConfig.num_env_steps
+    seed: tyro.conf.Suppress[int] = SHACConfig.seed
+    use_linear_lr_decay: tyro.conf.Suppress[bool] = SHACConfig.use_linear_lr_decay
+    hidden_sizes: tyro.conf.Suppress[tuple[int, ...]] = SHACConfig.hidden_sizes
+    activation: tyro.conf.Suppress[str] = SHACConfig.activation
 
 
-def _base_type(tp):
-    """(scalar type, optional, is_tuple) of an annotation such as ``int | None`` or ``tuple[int, ...]``."""
-    args = typing.get_args(tp)
-    optional = type(None) in args
-    if optional:
-        tp = next(a for a in args if a is not type(None))
-    if typing.get_origin(tp) is tuple:
-        return typing.get_args(tp)[0], optional, True
-    return tp, optional, False
+SECTIONS = {"run": RunConfig, "ppo": PPOSettings, "shac": SHACSettings, "hybrid": HybridConfig}
 
 
-def coerce(name: str, value, tp, where: str):
-    """Check/convert a config-file value for key ``name``; ``ConfigError`` names the key and ``where``."""
-    scalar, optional, is_tuple = _base_type(tp)
-    if value is None and optional:
-        return None
-    if is_tuple:
+@dataclass
+class TrainConfig:
+    """Train a swimming policy with PPO, SHAC or SHAC-then-PPO (hybrid)."""
+
+    config: str | None = None
+    """JSON or TOML file of settings: run-wide ones at the top, others in ppo, shac, hybrid tables"""
+    resume: tyro.conf.FlagCreatePairsOff[bool] = False
+    """continue from <save-dir>/latest.pt with its settings (--config and flags override them)"""
+    run: tyro.conf.OmitArgPrefixes[RunConfig] = field(default_factory=RunConfig)
+    ppo: PPOSettings = field(default_factory=PPOSettings)
+    shac: SHACSettings = field(default_factory=SHACSettings)
+    hybrid: HybridConfig = field(default_factory=HybridConfig)
+
+    def sections(self) -> dict[str, dict]:
+        """``{section: dataclasses.asdict(section)}``: what checkpoints store as ``config``."""
+        return {name: dataclasses.asdict(getattr(self, name)) for name in SECTIONS}
+
+    def resolved(self) -> TrainConfig:
+        """Defaults that depend on other settings filled in, the ``RUN_WIDE`` settings copied into ``ppo`` and
+        ``shac``, and the checks across sections; ``ConfigError`` for an invalid combination."""
+        run = self.run
+        taichi_env = run.env_name.startswith("taichi_swim/")
+        defaults = dict(num_env_steps=SHACConfig.num_env_steps if run.algo == "shac" else PPOConfig.num_env_steps,
+                        env_workers=(os.cpu_count() or 1) if taichi_env else 1)
+        try:
+            run = dataclasses.replace(run, **{k: v for k, v in defaults.items() if getattr(run, k) is None})
+            if run.env_workers > 1:
+                require("env_workers", run.env_workers, taichi_env, f"must be 1 for {run.env_name} (not a "
+                        "taichi_swim env)")
+            shared = {name: getattr(run, name) for name in RUN_WIDE}
+            ppo, shac = dataclasses.replace(self.ppo, **shared), dataclasses.replace(self.shac, **shared)
+        except ValueError as exc:
+            raise ConfigError(f"invalid setting: {exc}") from None
+        if run.algo == "hybrid" and self.hybrid.pretrain_steps > run.num_env_steps:
+            raise ConfigError(f"invalid setting: hybrid.pretrain_steps ({self.hybrid.pretrain_steps}) must be <= "
+                              f"num_env_steps ({run.num_env_steps}) for algo hybrid")
+        return dataclasses.replace(self, run=run, ppo=ppo, shac=shac)
+
+    @classmethod
+    def from_saved(cls, config: dict, where: str = "checkpoint config") -> TrainConfig:
+        """The settings a checkpoint stores (``sections()``), resolved; keys this version does not know are
+        ignored."""
+        if not isinstance(config, dict) or not isinstance(config.get("run"), dict):
+            raise ConfigError(f"{where}: no 'run' section (expected the settings per section: "
+                              f"{', '.join(SECTIONS)})")
+        values = {name: {k: v for k, v in config.get(name, {}).items() if k in _fields(SECTIONS[name])}
+                  for name in SECTIONS}
+        return apply(cls(), values, where, check_run_wide=False).resolved()
+
+
+def _fields(cls) -> dict[str, object]:
+    """``{field: type}`` of a dataclass (``Annotated`` markers dropped)."""
+    hints = typing.get_type_hints(cls)
+    return {f.name: hints[f.name] for f in dataclasses.fields(cls)}
+
+
+def check_value(key: str, value, tp, where: str):
+    """``value`` of a file or checkpoint for a field of type ``tp`` (bool, int, float, str, Literal, tuple[X, ...],
+    X | None), converted (lists to tuples, whole floats to int); ``ConfigError`` names ``key`` and ``where``."""
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        [tp] = [a for a in args if a is not type(None)]
+        return check_value(key, value, tp, where)
+    if origin is Literal:
+        if not isinstance(value, bool) and value in args:
+            return value
+        raise ConfigError(f"{where}: key '{key}' expects one of {list(args)}, got {value!r}")
+    if origin is tuple:
         if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"{where}: key '{name}' expects a list of {scalar.__name__}, got {value!r}")
-        return tuple(coerce(name, v, scalar, where) for v in value)
-    ok = {bool: lambda v: isinstance(v, bool) or v in (0, 1),
+            raise ConfigError(f"{where}: key '{key}' expects a list of {args[0].__name__}, got {value!r}")
+        return tuple(check_value(key, v, args[0], where) for v in value)
+    ok = {bool: lambda v: isinstance(v, bool),
           int: lambda v: not isinstance(v, bool) and (isinstance(v, int) or (isinstance(v, float) and v.is_integer())),
           float: lambda v: not isinstance(v, bool) and isinstance(v, (int, float)),
-          str: lambda v: isinstance(v, str)}[scalar]
+          str: lambda v: isinstance(v, str)}[tp]
     if not ok(value):
-        raise ConfigError(f"{where}: key '{name}' expects {scalar.__name__}, got {value!r}")
-    return scalar(value)
+        raise ConfigError(f"{where}: key '{key}' expects {tp.__name__}, got {value!r}")
+    return tp(value)
 
 
-def _flag(name: str) -> str:
-    return "--" + name.replace("_", "-")
+def apply(cfg: TrainConfig, values: dict[str, dict], where: str, check_run_wide: bool = True) -> TrainConfig:
+    """``cfg`` with ``{section: {key: value}}`` set (types checked, ``dataclasses.replace`` per section);
+    ``check_run_wide``: refuse the ``RUN_WIDE`` keys in the ppo and shac sections (they are set in run)."""
+    sections = {}
+    for name, cls in SECTIONS.items():
+        fields = _fields(cls)
+        given = {}
+        for key, value in values.get(name, {}).items():
+            label = key if name == "run" else f"{name}.{key}"
+            if key not in fields:
+                raise ConfigError(f"{where}: unknown key '{label}'")
+            if check_run_wide and name != "run" and key in RUN_WIDE:
+                raise ConfigError(f"{where}: key '{label}' is a run-wide setting: give it as '{key}' at the top")
+            given[key] = check_value(label, value, fields[key], where)
+        try:
+            sections[name] = dataclasses.replace(getattr(cfg, name), **given)
+        except ValueError as exc:
+            raise ConfigError(f"{where}: {exc}") from None
+    return dataclasses.replace(cfg, **sections)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """Argument parser; flags default to SUPPRESS so only explicitly given values appear."""
-    parser = argparse.ArgumentParser(
-        prog="python -m taichi_swim.train", argument_default=argparse.SUPPRESS,
-        description="Train a swimming policy with PPO, SHAC (grad) or SHAC-then-PPO (hybrid).")
-    parser.add_argument("--config", metavar="FILE", help="JSON or TOML file with any of the keys below")
-    parser.add_argument("--resume", action="store_true",
-                        help="continue from <save-dir>/latest.pt (its settings, overridden by --config and flags)")
-    groups = {s: parser.add_argument_group(f"{s} settings") for s in SECTIONS}
-    aliases = {v: k for k, v in ALIASES.items()}
-    for opt in options().values():
-        scalar, _, is_tuple = _base_type(opt.type)
-        flags = [_flag(aliases[opt.name])] if opt.name in aliases else []
-        flags.append(_flag(opt.name))
-        defaults = {str(d) for d in opt.defaults}
-        shown = opt.defaults[0] if len(defaults) == 1 else ", ".join(
-            f"{s}: {d}" for s, d in zip(opt.sections, opt.defaults))
-        extra = f" [default: {shown}]" + (f" (sets {', '.join(opt.sections)})" if len(opt.sections) > 1 else "")
-        kwargs = dict(dest=opt.name, help=opt.help.replace("%", "%%") + extra)
-        if scalar is bool:
-            kwargs["action"] = argparse.BooleanOptionalAction
-        else:
-            kwargs["type"] = scalar
-            if is_tuple:
-                kwargs["nargs"] = "+"
-        if opt.name == "algo":
-            kwargs["choices"] = ALGOS
-        if opt.name == "using_torque_ctrl":
-            kwargs["choices"] = (0, 1)
-        if opt.name == "precision":
-            kwargs["choices"] = ("float32", "float64")
-        if opt.name == "activation":
-            kwargs["choices"] = tuple(ACTIVATIONS)
-        groups[opt.sections[0]].add_argument(*flags, **kwargs)
-    return parser
-
-
-def read_config_file(path) -> dict:
-    """Key -> value from a JSON or TOML file (keys normalised, aliases resolved, types checked)."""
+def read_config_file(path) -> dict[str, dict]:
+    """``{section: {key: value}}`` of a JSON or TOML file (dashes in keys read as underscores); run-wide keys at the
+    top level or in a ``run`` table, the others in ``ppo``, ``shac`` and ``hybrid`` tables."""
     path = Path(path)
+    where = f"config file {path}"
     try:
         text = path.read_text()
         data = tomllib.loads(text) if path.suffix.lower() == ".toml" else json.loads(text)
     except (OSError, ValueError) as exc:
-        raise ConfigError(f"config file {path}: cannot be read: {exc}") from exc
+        raise ConfigError(f"{where}: cannot be read: {exc}") from exc
     if not isinstance(data, dict):
-        raise ConfigError(f"config file {path}: expected a table/object of settings")
-    known = options()
-    out = {}
+        raise ConfigError(f"{where}: expected a table/object of settings")
+    values: dict[str, dict] = {name: {} for name in SECTIONS}
+    run_fields = _fields(RunConfig)
     for key, value in data.items():
         name = key.replace("-", "_")
-        name = ALIASES.get(name, name)
-        if name not in known:
-            raise ConfigError(f"config file {path}: unknown key '{key}'")
-        out[name] = coerce(name, value, known[name].type, f"config file {path}")
-    return out
-
-
-def resolve(values: dict, resume: bool = False) -> Settings:
-    """Build and validate all sections from explicit ``values`` (everything else: defaults)."""
-    sections = {}
-    for section, cls in SECTIONS.items():
-        names = {f.name for f in dataclasses.fields(cls)}
-        try:
-            sections[section] = cls(**section_values(values, section, names))
-        except (TypeError, ValueError) as exc:
-            raise ConfigError(f"invalid setting: {exc}") from exc
-    run, ppo, shac, hybrid = sections["run"], sections["ppo"], sections["shac"], sections["hybrid"]
-    if run.algo == "hybrid" and hybrid.pretrain_steps > ppo.num_env_steps:
-        raise ConfigError(f"invalid setting: pretrain_steps ({hybrid.pretrain_steps}) must be <= num_env_steps "
-                          f"({ppo.num_env_steps}) for algo hybrid")
-    return Settings(run, ppo, shac, hybrid, flatten(sections, run.algo), resume)
-
-
-def flatten(sections: dict, algo: str) -> dict:
-    """Every key -> value. A key whose sections hold different values (``num_env_steps``, ``stagger_episodes`` by
-    default) gets the value of the algo's main section (shac for grad, else ppo), and each section's own value
-    under ``section.key``, so that a resumed run gets back exactly the settings of every section."""
-    main = "shac" if algo == "grad" else "ppo"
-    per_key: dict[str, dict] = {}
-    for name, section in sections.items():
-        for f in dataclasses.fields(section):
-            per_key.setdefault(f.name, {})[name] = getattr(section, f.name)
-    flat = {}
-    for key, by_section in per_key.items():
-        values = list(by_section.values())
-        if all(v == values[0] for v in values):
-            flat[key] = values[0]
+        if name in SECTIONS and isinstance(value, dict):
+            values[name].update({k.replace("-", "_"): v for k, v in value.items()})
+        elif name in run_fields or not any(name in _fields(cls) for cls in SECTIONS.values()):
+            values["run"][name] = value      # unknown keys are reported by apply
         else:
-            flat[key] = by_section.get(main, values[0])
-            flat.update({f"{name}.{key}": v for name, v in by_section.items()})
-    return flat
+            owner = next(s for s, cls in SECTIONS.items() if name in _fields(cls))
+            raise ConfigError(f"{where}: key '{key}' belongs in the '{owner}' table")
+    return values
 
 
-def section_values(values: dict, section: str, names: set[str]) -> dict:
-    """The keys of ``values`` that set ``section``'s fields ``names``: plain keys, then ``section.key`` ones."""
-    out = {k: v for k, v in values.items() if k in names}
-    out.update({k.split(".", 1)[1]: v for k, v in values.items() if k.startswith(section + ".")
-                and k.split(".", 1)[1] in names})
-    return out
+def _launch_options(argv) -> argparse.Namespace:
+    """``--config``, ``--resume`` and ``--save-dir``, read before the other flags: they choose the defaults (file,
+    checkpoint) that the flags then override."""
+    parser = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
+    parser.add_argument("--config")
+    parser.add_argument("--resume", action="store_true")
+    parser.add_argument("--save-dir")
+    return parser.parse_known_args(argv)[0]
 
 
-def saved_values(config: dict, where: str) -> dict:
-    """Checked values of a checkpoint's flat ``config``, ``section.key`` entries included (unknown keys ignored)."""
-    known = options()
-    out = {}
-    for key, value in config.items():
-        section, _, name = key.rpartition(".")
-        if name in known and (not section or section in known[name].sections):
-            out[key] = coerce(name, value, known[name].type, where)
-    return out
-
-
-def settings_from_saved(config: dict) -> Settings:
-    """``Settings`` of a checkpoint's saved flat ``config`` (keys this version does not know are ignored).
-
-    A saved ``using_torque_ctrl`` of None stays None (the env's default control mode): runs made before
-    ``TORQUE_CONTROL_BY_DEFAULT`` stored None for the position-controlled default; newer runs store 0 or 1."""
-    settings = resolve(saved_values(config, "checkpoint config"))
-    if "using_torque_ctrl" in config and config["using_torque_ctrl"] is None:
-        settings.run.using_torque_ctrl = None
-    return settings
-
-
-def parse_args(argv=None) -> Settings:
-    """Parse flags, ``--config`` and (with ``--resume``) the checkpoint's saved settings; ``ConfigError`` on bad input."""
+def parse_args(argv=None) -> TrainConfig:
+    """Resolved settings of a command line (flags over ``--config`` over the resumed checkpoint over defaults);
+    ``ConfigError`` for invalid settings, ``SystemExit`` for unparsable flags (tyro prints why) and ``--help``."""
     from .checkpoint import CheckpointManager, load_checkpoint
 
-    explicit = vars(build_parser().parse_args(argv))
-    config_file, resume = explicit.pop("config", None), explicit.pop("resume", False)
-    file_values = read_config_file(config_file) if config_file else {}
-    values = {}
-    if resume:
-        save_dir = explicit.get("save_dir", file_values.get("save_dir", RunConfig.save_dir))
+    argv = list(argv) if argv is not None else None
+    launch = _launch_options(argv)
+    file_values = read_config_file(launch.config) if launch.config else {}
+    default = TrainConfig()
+    if launch.resume:
+        save_dir = launch.save_dir or file_values.get("run", {}).get("save_dir") or RunConfig.save_dir
         saved = load_checkpoint(CheckpointManager(save_dir).latest)["config"]
-        values.update(saved_values(saved, "resumed checkpoint config"))
-    given = {**file_values, **explicit}
-    values = {k: v for k, v in values.items() if k.rpartition(".")[2] not in given}  # a given key sets every section
-    values.update(given)
-    return resolve(values, resume)
+        default = TrainConfig.from_saved(saved, "resumed checkpoint config")
+    if file_values:
+        default = apply(default, file_values, f"config file {launch.config}")
+    cfg = tyro.cli(TrainConfig, args=argv, default=default, prog="python -m taichi_swim.train")
+    return cfg.resolved()
 
 
-def env_kwargs(using_torque_ctrl: int | None) -> dict:
-    """Env constructor kwargs implied by the run settings."""
-    if using_torque_ctrl is None:
-        return {}
-    return {"control_mode": "torque" if using_torque_ctrl else "position"}
+def init_taichi(precision: str | None, threads: int | None = None, default_threads: int | None = None) -> None:
+    """Initialise Taichi through ``taichi_swim.runtime``; an existing set-up is only changed by explicit settings.
 
+    ``default_threads`` is the thread count of a new set-up when ``threads`` is unset (None: all cores)."""
+    from taichi_swim import runtime
 
-def make_env(env_id: str, num_envs: int, kwargs: dict | None = None, workers: int = 1):
-    """``gymnasium.make_vec`` with the id's vector entry point when it has one, else a ``SyncVectorEnv``.
-
-    ``workers`` > 1 splits a taichi_swim env over that many processes (at most one per env).
-
-    ``taichi_swim.envs`` is imported first (it registers the task ids); ``module:Id`` imports ``module`` too.
-    """
-    import gymnasium as gym
-
-    try:
-        import taichi_swim.envs  # noqa: F401  (registers taichi_swim/* ids)
-    except ImportError as exc:
-        log.debug("taichi_swim.envs not importable: %s", exc)
-    if ":" in env_id:
-        module, env_id = env_id.split(":", 1)
-        importlib.import_module(module)
-    try:
-        spec = gym.spec(env_id)
-    except gym.error.Error as exc:
-        raise ConfigError(f"env_name: unknown environment id {env_id!r} ({exc})") from exc
-    mode = "vector_entry_point" if spec.vector_entry_point is not None else "sync"
-    kwargs = dict(kwargs or {})
-    if workers > 1:
-        kwargs["workers"] = min(workers, num_envs)
-    return gym.make_vec(env_id, num_envs=num_envs, vectorization_mode=mode, **kwargs)
+    current = runtime.current()
+    if current is not None and precision is None and threads is None:
+        return
+    base = current or runtime.RuntimeConfig(**({} if default_threads is None else {"num_threads": default_threads}))
+    wanted = dataclasses.replace(base, precision=precision or base.precision,
+                                 num_threads=base.num_threads if threads is None else threads)
+    runtime.init(**dataclasses.asdict(wanted))

@@ -25,30 +25,17 @@ class HybridConfig:
     """Hand-over settings of hybrid SHAC -> PPO training."""
 
     pretrain_steps: int = 358_400
-    """env steps of SHAC pretraining before PPO takes over (part of num_env_steps), rounded up to whole windows;
-    on HumanoidFloat (64 envs, H = 32, staggered, noise 0.1, rates at 30 % at the hand-over) SHAC had the head up
-    80.7-90.9 % of the time at 358k env steps in four runs, and the hybrid passed 90 % at 307k and 563k env steps
-    (seeds 1 and 2; PPO alone at 1.84M and 1.95M; README)"""
+    """env steps of SHAC before PPO takes over (part of num_env_steps), rounded up to whole windows"""
     pretrain_lr_decay_fraction: float = 0.7
-    """share of SHAC's linear learning-rate decay done at the hand-over when --lr-decay-steps is unset: the
-    schedule spans pretrain_steps / fraction env steps, so the rates are at 30 % of their initial values when PPO
-    takes over (1: they reach 0 at the hand-over). SHAC kept improving up to 358k env steps on a 512k schedule
-    (0.7; README)"""
+    """share of SHAC's linear lr decay done at the hand-over if --shac.lr-decay-steps is unset (1: all)"""
     pretrain_num_envs: int | None = None
-    """environments of the SHAC phase (unset: num_envs); the PPO phase then steps its own num_envs envs. Fewer
-    envs give more actor updates per env step: on HumanoidFloat 16 envs were ahead of 64 at 100k env steps and
-    behind from 200k on (one run each; README)"""
+    """environments of the SHAC phase (unset: num_envs); the PPO phase then steps num_envs envs"""
     handover_log_std: float = -2.5
-    """log-std of PPO's Gaussian policy at hand-over (the SHAC actor's mean is kept as is; PPO's own initial
-    log-std is also -2.5: larger exploration noise makes the humanoid tumble and undoes the pretraining)"""
+    """log-std of PPO's Gaussian policy at the hand-over (SHAC's mean network is kept)"""
     handover_freeze_normalizer: bool = False
-    """keep the observation normaliser SHAC hands over as it is during PPO (PPO otherwise goes on updating it, which
-    changes the handed-over policy even before PPO's first update); on HumanoidFloat (seed 2) ahead early (81 %
-    against 59 % head up at ~470k env steps), behind later (88.7 % best against 89.1 %): off by default (README)"""
+    """keep the observation normaliser SHAC hands over fixed during PPO (else PPO updates it)"""
     handover_critic: bool = False
-    """start PPO from SHAC's critic (PPO's reward normalisation is then off so the critic's scale stays valid);
-    off by default: on HumanoidFloat (seed 1) PPO's own fresh critic with reward normalisation reached 68.5 % head
-    up at 1.08M env steps against 33.2 % with SHAC's critic (README)"""
+    """start PPO from SHAC's critic (PPO's reward normalisation is then off)"""
 
     def __post_init__(self):
         require("pretrain_steps", self.pretrain_steps, self.pretrain_steps >= 0, "must be >= 0")

@@ -1,9 +1,8 @@
 """Run outputs: console tee (``console_output.log``), CSV (``progress.csv``), TensorBoard (``tb/``), learning
-curve (``learning_curve.png``), a tqdm progress bar with FPS and ETA, and the optional video hook."""
+curve (``learning_curve.png``), a tqdm progress bar with FPS and ETA, and videos of the policy (``record_video``)."""
 from __future__ import annotations
 
 import csv
-import importlib
 import logging
 import math
 import sys
@@ -176,23 +175,14 @@ def plot_learning_curve(rows: list[dict], path) -> Path:
 
 
 def record_video(env_id: str, env_kwargs: dict, policy, path) -> bool:
-    """Record ``policy`` (numpy obs (N, obs_dim) -> actions) to ``path`` with the package's video hook.
+    """Record one episode of ``policy`` (numpy obs (N, obs_dim) -> actions) to ``path`` with
+    ``taichi_swim.video.record_video`` (imported here, on first use: training without videos never loads the
+    renderer). A failing recording logs a warning and returns False; training goes on."""
+    from taichi_swim.video import record_video as record
 
-    Imports ``record_video`` lazily from ``taichi_swim.video`` (or ``taichi_swim.render.encoder``) and calls it with the
-    same arguments. A missing hook or a failing recording logs a warning and returns False; training goes on.
-    """
-    reasons = []
-    for module in ("taichi_swim.video", "taichi_swim.render.encoder"):
-        try:
-            hook = getattr(importlib.import_module(module), "record_video")
-        except Exception as exc:  # ImportError, AttributeError, or a broken module: never stop training for a video
-            reasons.append(f"{module}: {type(exc).__name__}: {exc}")
-            continue
-        try:
-            hook(env_id, env_kwargs, policy, path)
-        except Exception as exc:
-            log.warning("video recording to %s failed: %s: %s", path, type(exc).__name__, exc)
-            return False
-        return True
-    log.warning("video recording skipped, no record_video hook importable (%s)", "; ".join(reasons))
-    return False
+    try:
+        record(env_id, env_kwargs, policy, path)
+    except Exception as exc:  # never stop training for a video
+        log.warning("video recording to %s failed: %s: %s", path, type(exc).__name__, exc)
+        return False
+    return True

@@ -38,10 +38,9 @@ class PPOConfig:
     num_steps: int = 64
     """rollout length per environment: env steps collected by each env between updates"""
     num_envs: int = 64
-    """number of parallel environments (CLI: --num-processes)"""
+    """number of parallel environments"""
     num_env_steps: int = 2_500_000
-    """total environment steps (all envs together) to train for, rounded up to whole rollouts (HumanoidFloat with
-    2 env workers: 13–15 min on 2 shared cores, head above water ~90 % of the episode at the end; README)"""
+    """total environment steps (all envs together) to train for, rounded up to whole rollouts"""
     lr: float = 3e-4
     """Adam learning rate of actor and critic"""
     use_linear_lr_decay: bool = True
@@ -63,9 +62,7 @@ class PPOConfig:
     gae_lambda: float = 0.95
     """GAE lambda"""
     target_kl: float | None = None
-    """stop an update's epochs early once the policy has moved this far in it: the mean approximate KL divergence
-    of an epoch's minibatches from the policy at the update's start (logged as update_kl; unset: always run
-    ppo_epoch epochs)"""
+    """end an update's epochs once the mean approximate KL from the update's start exceeds this (unset: never)"""
     max_grad_norm: float = 0.5
     """global gradient-norm clip of actor and critic together"""
     norm_adv: bool = True
@@ -81,24 +78,15 @@ class PPOConfig:
     activation: str = "tanh"
     """hidden activation: tanh, relu or elu"""
     log_std_init: float = -2.5
-    """initial log standard deviation of the Gaussian policy (-2.5: std 0.08, i.e. torques of ~8 % of the maximum;
-    on HumanoidFloat larger random torques make the humanoid tumble and sink, and 6-minute runs ranked
-    -2.5 > -2.0 > -3.0 > -1.5 > -0.5, README)"""
+    """initial log standard deviation of the Gaussian policy (-2.5: std 0.08 of actions in [-1, 1])"""
     adam_eps: float = 1e-5
     """Adam epsilon"""
     stagger_episodes: bool = True
-    """start the envs' first episodes at random elapsed steps (the env's reset option 'stagger', ignored by envs
-    without it), so that time-outs and episode phases are spread over the batch instead of all envs being at the
-    same step of their episodes in every rollout (SHAC, off by default: multiples of the horizon, so that the first
-    episodes begin at a window's start)"""
+    """start the envs' first episodes at random elapsed steps (env reset option 'stagger')"""
     rollout_in_workers: bool = True
-    """with an env split over worker processes (taichi_swim envs with --env-workers > 1), each worker samples the
-    actions of its own envs for the whole rollout, so the parent exchanges one message per rollout instead of one
-    per step; observation statistics are then frozen during a rollout and folded in after it"""
+    """with env workers: each samples its envs' actions for a whole rollout (one message per rollout)"""
     overlap_rollout: bool = True
-    """with rollout_in_workers: the workers collect the next rollout, with the policy before this update, while
-    the parent updates on the last one; every update then learns from data one update old (PPO's ratio and
-    clipping are taken against the policy that collected it)"""
+    """with rollout_in_workers: collect the next rollout (with the policy before the update) meanwhile"""
     seed: int = 1
     """seed of torch and of the env resets"""
 

@@ -73,10 +73,9 @@ class SHACConfig:
     """SHAC hyperparameters (defaults follow the paper's locomotion settings, scaled to small networks)."""
 
     horizon: int = 32
-    """short horizon H: differentiable steps per window before the tape is cut (on HumanoidFloat, 200k env steps:
-    H = 16 reached 41 % head up, 32 69 %; with 48 the training return was +6 against 32's +259: README)"""
+    """short horizon H: differentiable env steps per window before the gradient tape is cut"""
     num_envs: int = 64
-    """number of parallel environments (CLI: --num-processes)"""
+    """number of parallel environments"""
     num_env_steps: int = 1_000_000
     """total environment steps (all envs together), rounded up to whole windows"""
     actor_lr: float = 2e-3
@@ -86,8 +85,7 @@ class SHACConfig:
     use_linear_lr_decay: bool = True
     """decay both learning rates linearly to 0 over num_env_steps (or lr_decay_steps)"""
     lr_decay_steps: int | None = None
-    """env steps over which the linear decay reaches 0 (unset: num_env_steps; for --algo hybrid
-    --pretrain-steps / --pretrain-lr-decay-fraction, so that PPO takes over with the rates still above 0)"""
+    """env steps over which the linear decay reaches 0 (unset: num_env_steps; hybrid: pretrain_steps / fraction)"""
     adam_betas: tuple[float, ...] = (0.7, 0.95)
     """Adam betas of actor and critic"""
     critic_iterations: int = 16
@@ -99,13 +97,9 @@ class SHACConfig:
     gae_lambda: float = 0.95
     """lambda of the critic's TD(lambda) targets"""
     terminal_value: bool = False
-    """add the target critic's discounted value of each window's last state to the actor loss (SHAC's tail term);
-    off by default: on HumanoidFloat (H = 32, 64 envs) the window's reward alone gave 69 % head up after 200k env
-    steps, and the critic's gradient drove the head down (README). The critic is trained either way (it is
-    handed to PPO with --handover-critic)"""
+    """add the target critic's discounted value of each window's last state to the actor loss"""
     critic_warmup_iterations: int = 15
-    """with terminal_value: iterations (windows) in which the actor loss has no terminal value (reward of the
-    window only) while the critic already learns"""
+    """with terminal_value: first windows whose actor loss leaves the terminal value out"""
     target_tau: float = 0.8
     """soft target update target <- (1 - tau) * target + tau * critic per iteration (SHAC's alpha = 1 - tau)"""
     actor_max_grad_norm: float = 1.0
@@ -113,14 +107,9 @@ class SHACConfig:
     critic_max_grad_norm: float = 1.0
     """gradient-norm clip of the critic"""
     stagger_episodes: bool = True
-    """start the envs' first episodes at random elapsed steps that are multiples of the horizon (the env's reset
-    option 'stagger'): every window then mixes episode phases instead of all envs rising (or holding) together.
-    On HumanoidFloat SHAC then learned a faster rise (head out at 0.54-0.71 s against 1.04-1.58 s at 256k env
-    steps), and with exploration noise it also held the head (README)"""
+    """start the envs' first episodes at random elapsed steps, multiples of the horizon"""
     exploration_std: float = 0.1
-    """std of reparameterised Gaussian noise added to the mean action during rollouts (0 = deterministic); a
-    policy trained without noise kept only 21-47 % of its head-up time under PPO's exploration noise after the
-    hybrid's hand-over, one trained with 0.1 kept 81-87 % (HumanoidFloat, README)"""
+    """std of reparameterised Gaussian noise added to the mean action in rollouts (0: none)"""
     norm_obs: bool = True
     """normalise observations with running mean/var (statistics are saved in checkpoints)"""
     hidden_sizes: tuple[int, ...] = (64, 64)

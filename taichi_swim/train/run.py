@@ -1,0 +1,176 @@
+"""The training run of ``python -m taichi_swim.train``: settings -> env -> trainer -> checkpoints, logs, evaluation.
+
+``main(argv)`` runs the command line (hybrid, torque control on ``taichi_swim/HumanoidFloat-v0`` without
+arguments; ``--help`` lists every setting). Writes to ``--save-dir``: ``ckpt_{iter:06d}.pt``, ``latest.pt``,
+``final.pt``, ``console_output.log``, ``progress.csv``, ``tb/`` and ``learning_curve.png``; ends with a
+deterministic evaluation of the final policy. Ctrl-C or SIGTERM stops it at the end of the current iteration with
+a checkpoint (``latest.pt``, for ``--resume``; a second one stops at once) and exit status 130 or 143.
+"""
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+from pathlib import Path
+
+import torch
+
+from taichi_swim.envs.make import UnknownEnvError, make_env
+from taichi_swim.evaluate import evaluate_policy, format_evaluation, numpy_policy
+
+from .checkpoint import CheckpointError, CheckpointManager, load_checkpoint, set_rng_state
+from .config import ConfigError, TrainConfig, init_taichi, parse_args
+from .hybrid import Hybrid
+from .logging_utils import RunLogger, record_video
+from .ppo import PPO
+from .shac import SHAC, as_differentiable
+
+
+def build_trainer(cfg: TrainConfig, env):
+    """``PPO``, ``SHAC`` or ``Hybrid`` for ``cfg.run.algo``; ``ConfigError`` if shac/hybrid get a plain env."""
+    algo = cfg.run.algo
+    if algo in ("shac", "hybrid") and not hasattr(env.unwrapped, "run_async"):   # env workers are differentiable
+        try:
+            as_differentiable(env)
+        except TypeError as exc:
+            raise ConfigError(f"algo {algo!r} needs a differentiable env, but {cfg.run.env_name!r} is not: "
+                              f"{exc}. Use --algo ppo for this env.") from exc
+    if algo == "ppo":
+        return PPO(env, cfg.ppo)
+    if algo == "shac":
+        return SHAC(env, cfg.shac)
+    run = cfg.run
+    ppo_env_factory = None
+    if env.num_envs != run.num_envs:
+        def ppo_env_factory():
+            return make_env(run.env_name, run.num_envs, run.env_kwargs, workers=run.env_workers)
+    return Hybrid(env, cfg.shac, cfg.ppo, cfg.hybrid, ppo_env_factory)
+
+
+class StopRequest:
+    """Context manager turning SIGINT and SIGTERM into a request to stop at the end of the current iteration.
+
+    ``signum`` is the first signal received (None before); a second one raises ``KeyboardInterrupt`` at once.
+    Installed only in the main thread; a SIGINT that is ignored on entry (a shell's background job) stays ignored.
+    """
+
+    def __init__(self):
+        self.signum = None
+        self._previous = {}
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                if sig == signal.SIGINT and signal.getsignal(sig) is signal.SIG_IGN:
+                    continue
+                self._previous[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum, _frame):
+        if self.signum is not None:
+            raise KeyboardInterrupt
+        self.signum = signum
+        print(f"\n{signal.Signals(signum).name}: stopping at the end of this iteration with a checkpoint "
+              "(send it again to stop at once)", file=sys.stderr, flush=True)
+
+    def __exit__(self, *exc):
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+        self._previous = {}
+
+
+class TrainingStopped(Exception):
+    """Training stopped on a signal after saving ``latest.pt``; ``signum`` is the signal."""
+
+    def __init__(self, signum: int, step: int, path: Path):
+        super().__init__(f"{signal.Signals(signum).name} at step {step}: saved {path}; continue with --resume")
+        self.signum = signum
+
+
+def train(cfg: TrainConfig) -> dict:
+    """Run training as configured (``cfg`` resolved, as ``parse_args`` returns it); returns the final deterministic
+    evaluation (empty if ``eval_episodes`` is 0).
+
+    Raises ``TrainingStopped`` (after saving ``latest.pt``) when SIGINT or SIGTERM asked it to stop."""
+    run = cfg.run
+    torch.set_num_threads(run.threads or 1)
+    # SHAC's differentiable kernels run their loops on the calling thread; a thread pool only adds hand-offs
+    init_taichi(run.precision, run.threads, default_threads=None if run.algo == "ppo" else 1)
+    num_envs = cfg.hybrid.pretrain_num_envs if run.algo == "hybrid" else None
+    # the hybrid's PPO phase gets an env of its own only if it has another number of envs (build_trainer)
+    try:
+        env = make_env(run.env_name, num_envs or run.num_envs, run.env_kwargs, workers=run.env_workers)
+    except UnknownEnvError as exc:
+        raise ConfigError(str(exc)) from exc
+    try:
+        return _train(cfg, env)
+    finally:
+        env.close()
+
+
+def _train(cfg: TrainConfig, env) -> dict:
+    run = cfg.run
+    trainer = build_trainer(cfg, env)
+    ckpts = CheckpointManager(run.save_dir)
+    saved_config = cfg.sections()
+    resumed_from = None
+    if cfg.resume:
+        payload = load_checkpoint(ckpts.latest)
+        trainer.load_state_dict(payload["trainer"])
+        set_rng_state(payload["rng"])
+        resumed_from = trainer.global_step
+    with RunLogger(run.save_dir, run.num_env_steps, start_step=resumed_from or 0, log_interval=run.log_interval,
+                   progress=run.progress, tensorboard=run.tensorboard) as logger:
+        shac_envs = f", SHAC phase {env.num_envs} envs" if env.num_envs != run.num_envs else ""
+        logger.print(f"algo {run.algo} | env {run.env_name} {run.env_kwargs} | num_envs {run.num_envs}"
+                     f"{shac_envs} "
+                     f"({run.env_workers} env worker{'s' if run.env_workers > 1 else ''}) | "
+                     f"num_env_steps {run.num_env_steps} | save_dir {run.save_dir}")
+        if resumed_from is not None:
+            logger.print(f"resumed from {ckpts.latest} at step {trainer.global_step}, iteration {trainer.iteration}")
+
+        def callback(_phase_trainer, metrics):
+            logger.log(metrics)
+            it = trainer.iteration
+            if (run.checkpoint_every and it % run.checkpoint_every == 0) or stop.signum is not None:
+                ckpts.save(trainer, saved_config)
+                if stop.signum is not None:
+                    raise TrainingStopped(stop.signum, trainer.global_step, ckpts.latest)
+            if run.video_every and it % run.video_every == 0:
+                record_video(run.env_name, run.env_kwargs,
+                             numpy_policy(trainer.actor, trainer.obs_normalizer, env.single_action_space),
+                             Path(run.save_dir) / "videos" / f"iter_{it:06d}.mp4")
+
+        try:
+            with StopRequest() as stop:
+                trainer.learn(callback)
+        except TrainingStopped as exc:
+            logger.print(str(exc))
+            logger.print(f"learning curve: {logger.plot()}")
+            raise
+        finally:
+            if isinstance(trainer, Hybrid):
+                trainer.close()
+        logger.print(f"saved {ckpts.save_final(trainer, saved_config)} at step {trainer.global_step}")
+        result = {}
+        if run.eval_episodes > 0:
+            result = evaluate_policy(env, trainer.actor, trainer.obs_normalizer, run.eval_episodes,
+                                     deterministic=True, seed=run.seed + 10_000)
+            logger.print("deterministic evaluation: " + format_evaluation(result))
+        logger.print(f"learning curve: {logger.plot()}")
+    return result
+
+
+def main(argv=None) -> int:
+    """CLI entry point; returns the exit status: 2 with ``error: ...`` on stderr for invalid settings (tyro prints
+    its own message for a flag it cannot parse), 128 + signal after a stop request."""
+    try:
+        train(parse_args(argv))
+    except SystemExit as exc:      # --help, or a flag tyro could not parse (it printed why)
+        return exc.code if isinstance(exc.code, int) else 2
+    except (ConfigError, CheckpointError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except TrainingStopped as exc:
+        return 128 + exc.signum
+    return 0
