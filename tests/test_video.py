@@ -143,7 +143,8 @@ def _save_policy(directory, bias: float) -> None:
     trainer = types.SimpleNamespace(algo="ppo", global_step=8, iteration=1, actor=actor,
                                     critic=Critic(obs_dim, hidden_sizes=(8,)), obs_normalizer=ObsNormalizer(obs_dim),
                                     state_dict=lambda: {})
-    config = TrainConfig(run=RunConfig(algo="ppo", env_name=ENV_ID, water="flat")).sections()
+    run = RunConfig(algo="ppo", env_name=ENV_ID, control_mode="position", water="flat")  # the env's defaults
+    config = TrainConfig(run=run).sections()
     CheckpointManager(directory).save(trainer, config)
 
 

@@ -36,7 +36,7 @@ DEFAULT_ENV = "taichi_swim/HumanoidFloat-v0"
 ALGOS = ("ppo", "shac", "hybrid")
 ALGO_ALIASES = {"grad": "shac"}
 CONTROL_MODES = {1: "torque", 0: "position"}         # --using-torque-ctrl 1|0
-TORQUE_CONTROL_BY_DEFAULT = {DEFAULT_ENV}             # control_mode "torque" unless set otherwise
+TORQUE_CONTROL_BY_DEFAULT = {DEFAULT_ENV}             # trained with control_mode "torque" unless set otherwise
 # run-wide settings that the trainers read from their own config: TrainConfig.resolved copies them there
 RUN_WIDE = ("num_envs", "num_env_steps", "seed", "use_linear_lr_decay", "hidden_sizes", "activation")
 
@@ -127,9 +127,8 @@ class RunConfig:
     def env_kwargs(self) -> dict:
         """Env constructor kwargs of these settings (control mode, water model, env options)."""
         kwargs = {}
-        control_mode = self.control_mode or ("torque" if self.env_name in TORQUE_CONTROL_BY_DEFAULT else None)
-        if control_mode is not None:
-            kwargs["control_mode"] = control_mode
+        if self.control_mode is not None:
+            kwargs["control_mode"] = self.control_mode
         if self.water is not None:
             kwargs["water"] = self.water
         if self.env_options:
@@ -190,7 +189,8 @@ class TrainConfig:
         run = self.run
         taichi_env = run.env_name.startswith("taichi_swim/")
         defaults = dict(num_env_steps=SHACConfig.num_env_steps if run.algo == "shac" else PPOConfig.num_env_steps,
-                        env_workers=(os.cpu_count() or 1) if taichi_env else 1)
+                        env_workers=(os.cpu_count() or 1) if taichi_env else 1,
+                        control_mode="torque" if run.env_name in TORQUE_CONTROL_BY_DEFAULT else None)
         try:
             run = dataclasses.replace(run, **{k: v for k, v in defaults.items() if getattr(run, k) is None})
             if run.env_workers > 1:
