@@ -247,19 +247,30 @@ def test_torch_bridge_passes_gradcheck(stepper):
     assert torch.autograd.gradcheck(f, (target,), eps=1e-6, atol=1e-6, rtol=1e-4)
 
 
-def test_gradient_norms_stay_finite_over_64_steps(stepper):
+LONG_HORIZON = 48
+"""Control steps of the long-horizon test, the longest that stays smooth: the box and arm rise about 0.4 m
+through the grid water, clear of the floor and the surface. Longer rollouts reach kinks of the body-water model
+within finite differences' reach (at 56 and 64 steps the differences at eps 1e-5 are 2 % and 46 % off autodiff);
+at 8 to 48 steps they agree with autodiff to 1e-7 for eps 1e-5 to 1e-6."""
+
+
+def test_gradient_through_48_control_steps_matches_finite_differences(stepper):
+    """The root-height loss of the longest smooth horizon against finite differences, along a random direction of
+    the PD targets (uniform in +-1 rad); the gradient's norm per step is printed."""
     rng = np.random.default_rng(3)
     state = start_state(stepper, 1.0, rng)
     ms, mt = torch.tensor(1.0, dtype=torch.float64), torch.full((2,), 20.0, dtype=torch.float64)
     tau = torch.zeros(N, 2, dtype=torch.float64)
-    targets = torch.tensor(rng.uniform(-1, 1, (64, N, 2)), requires_grad=True)
-    norms = []
-    s = state
-    loss_terms = []
-    for t in range(64):
-        s, pw, _ = control_step(stepper, s, tau, targets[t], ms, mt)
-        loss_terms.append(pw[:, 0, 2].sum())
-    torch.stack(loss_terms).sum().backward()
-    norms = targets.grad.norm(dim=(1, 2))
-    print("gradient norm of the action at step t (t = 0, 16, 32, 48, 63):", norms[[0, 16, 32, 48, 63]].tolist())
-    assert torch.isfinite(targets.grad).all()
+    targets = torch.tensor(rng.uniform(-1, 1, (LONG_HORIZON, N, 2)))
+
+    def f(targets):
+        s, loss = state, 0.0
+        for target in targets:
+            s, pw, _ = control_step(stepper, s, tau, target, ms, mt)
+            loss = loss + pw[:, 0, 2].sum()
+        return loss
+    x = targets.clone().requires_grad_(True)
+    f(x).backward()
+    norms = x.grad.norm(dim=(1, 2))
+    print("gradient norm of the targets of step t (t = 0, 16, 32, last):", norms[[0, 16, 32, -1]].tolist())
+    check_directional(f, [targets], ["targets"], rng, tol=1e-5)

@@ -14,7 +14,7 @@ from taichi_swim.envs import SwimVectorEnv
 from taichi_swim.train.networks import GaussianActor
 from taichi_swim.train.normalization import ObsNormalizer
 from taichi_swim.train.ppo import PPO, PPOConfig
-from taichi_swim.train.rollout import WorkerRollouts, collect_in_worker
+from taichi_swim.train.rollout import WORKER_SEED_STRIDE, WorkerRollouts, collect_in_worker
 from taichi_swim.train.hybrid import Hybrid, HybridConfig
 from taichi_swim.train.shac import SHAC, SHACConfig
 from shac_reference import assert_windows_match_blocks
@@ -79,7 +79,7 @@ def test_worker_rollouts_equal_in_process_collection_with_episode_bookkeeping(pr
     for i, n in enumerate(SIZES):
         block = SwimVectorEnv(n, **ENV_KW)
         store, start = {}, block.reset(seed=7 + i)[0]
-        job = dict(policy=pickle.dumps((actor, normalizer)), num_steps=4, seed=3 * 7919 + i)
+        job = dict(policy=pickle.dumps((actor, normalizer)), num_steps=4, seed=3 * WORKER_SEED_STRIDE + i)
         refs = [collect_in_worker(block, store, dict(job, obs=start)), collect_in_worker(block, store, job)]
         block.close()
         lo = sum(SIZES[:i])

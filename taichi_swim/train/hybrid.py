@@ -102,19 +102,20 @@ class Hybrid:
             self._ppo_phase_env.close()
             self._ppo_phase_env = None
 
-    def _ppo_config(self, start_step: int) -> PPOConfig:
-        return dataclasses.replace(self.ppo_cfg, num_env_steps=max(self.total_steps - start_step, 1),
-                                   norm_reward=self.ppo_cfg.norm_reward and not self.cfg.handover_critic)
+    def _build_ppo(self, start_step: int, start_iteration: int = 0) -> PPO:
+        """PPO for the rest of the budget from ``start_step``, on SHAC's actor and normaliser (and critic)."""
+        shac, cfg = self.shac, self.cfg
+        ppo_cfg = dataclasses.replace(self.ppo_cfg, num_env_steps=max(self.total_steps - start_step, 1),
+                                      norm_reward=self.ppo_cfg.norm_reward and not cfg.handover_critic)
+        return PPO(self._ppo_env(), ppo_cfg, actor=shac.actor, critic=shac.critic if cfg.handover_critic else None,
+                   obs_normalizer=shac.obs_normalizer, start_step=start_step, start_iteration=start_iteration,
+                   update_obs_normalizer=not cfg.handover_freeze_normalizer)
 
     def handover(self) -> None:
         """Start the PPO phase from SHAC's actor (log-std reset) and normaliser (and critic if ``handover_critic``)."""
-        shac = self.shac
         with torch.no_grad():
-            shac.actor.log_std.fill_(self.cfg.handover_log_std)
-        self.ppo = PPO(self._ppo_env(), self._ppo_config(shac.global_step), actor=shac.actor,
-                       critic=shac.critic if self.cfg.handover_critic else None, obs_normalizer=shac.obs_normalizer,
-                       start_step=shac.global_step, start_iteration=shac.iteration,
-                       update_obs_normalizer=not self.cfg.handover_freeze_normalizer)
+            self.shac.actor.log_std.fill_(self.cfg.handover_log_std)
+        self.ppo = self._build_ppo(self.shac.global_step, self.shac.iteration)
         self.phase = "ppo"
 
     def learn(self, callback=None) -> None:
@@ -135,11 +136,6 @@ class Hybrid:
             self.phase, self.ppo = "shac", None
             self.shac.load_state_dict(state["trainer"])
             return
-        inner = state["trainer"]
-        start = int(inner["start_step"])
-        self.ppo = PPO(self._ppo_env(), self._ppo_config(start), actor=self.shac.actor,
-                       critic=self.shac.critic if self.cfg.handover_critic else None,
-                       obs_normalizer=self.shac.obs_normalizer, start_step=start,
-                       update_obs_normalizer=not self.cfg.handover_freeze_normalizer)
-        self.ppo.load_state_dict(inner)
+        self.ppo = self._build_ppo(int(state["trainer"]["start_step"]))
+        self.ppo.load_state_dict(state["trainer"])
         self.phase = "ppo"

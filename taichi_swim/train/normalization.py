@@ -8,15 +8,19 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+PRIOR_COUNT = 1e-4   # weight of the initial statistics (mean 0, variance 1) of a RunningMeanStd, as in gymnasium's
+CLIP = 10.0          # normalised observations and scaled rewards are clipped to [-CLIP, CLIP]
+EPS = 1e-8           # added to the variance before dividing by its square root
+
 
 class RunningMeanStd(nn.Module):
     """Mean and variance of a stream of batches (parallel Welford / Chan et al.)."""
 
-    def __init__(self, shape: tuple[int, ...] = (), epsilon: float = 1e-4):
+    def __init__(self, shape: tuple[int, ...] = ()):
         super().__init__()
         self.register_buffer("mean", torch.zeros(shape, dtype=torch.float64))
         self.register_buffer("var", torch.ones(shape, dtype=torch.float64))
-        self.register_buffer("count", torch.tensor(epsilon, dtype=torch.float64))
+        self.register_buffer("count", torch.tensor(PRIOR_COUNT, dtype=torch.float64))
 
     def update(self, x: torch.Tensor) -> None:
         """Fold in a batch ``x`` of shape (B, *shape)."""
@@ -36,17 +40,15 @@ class RunningMeanStd(nn.Module):
 
 
 class ObsNormalizer(nn.Module):
-    """``clip((obs - mean) / sqrt(var + eps), -clip, clip)``; differentiable in ``obs`` (statistics are constants).
+    """``clip((obs - mean) / sqrt(var + EPS), -CLIP, CLIP)``; differentiable in ``obs`` (statistics are constants).
 
     ``enabled=False`` makes it the identity (it still saves and loads). Statistics change only through ``update``.
     """
 
-    def __init__(self, obs_dim: int, enabled: bool = True, clip: float = 10.0, eps: float = 1e-8):
+    def __init__(self, obs_dim: int, enabled: bool = True):
         super().__init__()
         self.rms = RunningMeanStd((obs_dim,))
         self.register_buffer("enabled", torch.tensor(bool(enabled)))
-        self.clip = clip
-        self.eps = eps
 
     def update(self, obs: torch.Tensor) -> None:
         """Fold raw observations (B, obs_dim) into the statistics."""
@@ -59,21 +61,20 @@ class ObsNormalizer(nn.Module):
         if not bool(self.enabled):
             return obs
         mean = self.rms.mean.to(torch.float32)
-        std = torch.sqrt(self.rms.var + self.eps).to(torch.float32)
-        return torch.clamp((obs - mean) / std, -self.clip, self.clip)
+        std = torch.sqrt(self.rms.var + EPS).to(torch.float32)
+        return torch.clamp((obs - mean) / std, -CLIP, CLIP)
 
 
 class RewardNormalizer(nn.Module):
-    """Divides rewards by the running std of the discounted return (as in SB3's VecNormalize); no mean shift."""
+    """Divides rewards by the running std of the discounted return (as in SB3's VecNormalize, clipped to
+    [-CLIP, CLIP]); no mean shift."""
 
-    def __init__(self, num_envs: int, gamma: float, enabled: bool = True, clip: float = 10.0, eps: float = 1e-8):
+    def __init__(self, num_envs: int, gamma: float, enabled: bool = True):
         super().__init__()
         self.rms = RunningMeanStd(())
         self.register_buffer("returns", torch.zeros(num_envs, dtype=torch.float64))
         self.register_buffer("enabled", torch.tensor(bool(enabled)))
         self.gamma = gamma
-        self.clip = clip
-        self.eps = eps
 
     def forward(self, rewards: torch.Tensor, dones: torch.Tensor, valid: torch.Tensor | None = None) -> torch.Tensor:
         """Normalise one step of rewards (N,); ``dones`` (N,) bool end the running returns after this step.
@@ -88,5 +89,5 @@ class RewardNormalizer(nn.Module):
         self.returns[valid] = self.returns[valid] * self.gamma + rewards[valid].to(torch.float64)
         self.rms.update(self.returns[valid])
         self.returns[dones & valid] = 0.0
-        scaled = rewards.to(torch.float64) / torch.sqrt(self.rms.var + self.eps)
-        return torch.clamp(scaled, -self.clip, self.clip).to(torch.float32)
+        scaled = rewards.to(torch.float64) / torch.sqrt(self.rms.var + EPS)
+        return torch.clamp(scaled, -CLIP, CLIP).to(torch.float32)
