@@ -306,8 +306,8 @@ class SHAC(Trainer):
         self.iteration += 1
         metrics = dict(algo=self.algo, iteration=self.iteration, env_steps=self.global_step,
                        fps=steps / (time.perf_counter() - t0), lr=cfg.actor_lr * frac,
-                       **episode_metrics(returns, lengths), actor_loss=roll["actor_loss"], critic_loss=critic_loss, actor_grad_norm=grad_norm,
-                       target_value_mean=targets.mean().item())
+                       **episode_metrics(returns, lengths), actor_loss=roll["actor_loss"], critic_loss=critic_loss,
+                       actor_grad_norm=grad_norm, target_value_mean=targets.mean().item())
         metrics.update(sum_means(roll["reward_terms"]))
         return metrics
 
