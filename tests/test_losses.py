@@ -100,4 +100,5 @@ def test_shac_actor_loss_hand_values_and_gradient():
 
 
 def test_shac_critic_loss_is_the_mean_squared_error():
-    assert shac_critic_loss(torch.tensor([1.0, 2.0, 4.0]), torch.tensor([0.0, 2.0, 1.0])).item() == pytest.approx(10 / 3)
+    loss = shac_critic_loss(torch.tensor([1.0, 2.0, 4.0]), torch.tensor([0.0, 2.0, 1.0]))
+    assert loss.item() == pytest.approx((1 + 0 + 9) / 3)
