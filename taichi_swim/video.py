@@ -379,7 +379,7 @@ def main(argv=None) -> int:
                                     export_dir=args.export_dir)
         finally:
             env.close()
-    except (VideoError, CheckpointError, ConfigError, OSError) as exc:  # OSError: e.g. an output directory we cannot create
+    except (VideoError, CheckpointError, ConfigError, OSError) as exc:  # OSError: e.g. an unwritable output directory
         print(f"error: {_one_line(exc)}", file=sys.stderr)
         return 2
     head = result["head_above_water"]

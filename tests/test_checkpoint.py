@@ -1,4 +1,4 @@
-"""Checkpoints: round trip, damaged files, atomic saves (the CLI and --resume: test_cli.py, settings: test_config.py)."""
+"""Checkpoints: round trip, damaged files, atomic saves (CLI and --resume: test_cli.py; settings: test_config.py)."""
 import os
 
 import gymnasium as gym

@@ -101,7 +101,8 @@ def test_config_files_are_namespaced_and_checked(tmp_path):
     path.write_text('algo = "ppo"\nnum_steps = 8\n')
     with pytest.raises(ConfigError, match="key 'num_steps' belongs in the 'ppo' table"):
         read_config_file(path)
-    path.write_text('[run]\nalgo = "ppo"\nhidden_sizes = [16, 16]\n[ppo]\nnum_steps = 8\n[hybrid]\npretrain_steps = 0\n')
+    path.write_text('[run]\nalgo = "ppo"\nhidden_sizes = [16, 16]\n[ppo]\nnum_steps = 8\n'
+                    '[hybrid]\npretrain_steps = 0\n')
     cfg = parse_args(["--config", str(path)])
     assert cfg.run.hidden_sizes == cfg.ppo.hidden_sizes == (16, 16) and cfg.ppo.num_steps == 8
     path.write_text('[ppo]\nnum_steps = -1\n')
