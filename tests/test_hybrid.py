@@ -10,7 +10,7 @@ import torch
 
 import toy_envs
 from taichi_swim.evaluate import evaluate_policy
-from taichi_swim.train.__main__ import main
+from taichi_swim.train.run import main
 from taichi_swim.train.checkpoint import load_checkpoint
 from taichi_swim.train.hybrid import Hybrid, HybridConfig
 from taichi_swim.train.ppo import PPOConfig
@@ -20,7 +20,7 @@ torch.set_num_threads(1)
 
 # the hybrid on the point mass from the command line: 8 envs x 16 steps per PPO rollout and per SHAC window
 TINY = ["--algo", "hybrid", "--env-name", toy_envs.POINT_MASS_ID, "--num-processes", "8", "--num-steps", "16",
-        "--horizon", "16", "--num-mini-batch", "2", "--ppo-epoch", "2", "--critic-iterations", "2",
+        "--shac.horizon", "16", "--num-mini-batch", "2", "--ppo-epoch", "2", "--shac.critic-iterations", "2",
         "--eval-episodes", "4", "--no-progress", "--no-tensorboard"]
 
 
@@ -119,14 +119,14 @@ def test_hybrid_hands_over_with_the_share_of_shacs_schedule_left(fraction, decay
 
 
 def test_hybrid_pretrains_on_its_own_number_of_envs_then_ppo_on_num_envs(tmp_path):
-    """--pretrain-num-envs 4: SHAC windows of 4 envs x 16 steps, then PPO rollouts of 8 envs x 16 steps."""
+    """--hybrid.pretrain-num-envs 4: SHAC windows of 4 envs x 16 steps, then PPO rollouts of 8 envs x 16 steps."""
     out = tmp_path / "run"
-    assert main(TINY + ["--save-dir", str(out), "--num-env-steps", "384", "--pretrain-steps", "128",
-                        "--pretrain-num-envs", "4", "--eval-episodes", "0", "--checkpoint-every", "0"]) == 0
+    assert main(TINY + ["--save-dir", str(out), "--num-env-steps", "384", "--hybrid.pretrain-steps", "128",
+                        "--hybrid.pretrain-num-envs", "4", "--eval-episodes", "0", "--checkpoint-every", "0"]) == 0
     with open(out / "progress.csv", newline="") as f:
         rows = [(r["algo"], int(r["env_steps"])) for r in csv.DictReader(f)]
     assert rows == [("shac", 64), ("shac", 128), ("ppo", 256), ("ppo", 384)]
     assert "num_envs 8, SHAC phase 4 envs" in (out / "console_output.log").read_text()
-    resumed = main(TINY + ["--save-dir", str(out), "--num-env-steps", "512", "--pretrain-steps", "128",
-                           "--pretrain-num-envs", "4", "--eval-episodes", "0", "--resume"])
+    resumed = main(TINY + ["--save-dir", str(out), "--num-env-steps", "512", "--hybrid.pretrain-steps", "128",
+                           "--hybrid.pretrain-num-envs", "4", "--eval-episodes", "0", "--resume"])
     assert resumed == 0 and load_checkpoint(out / "final.pt")["global_step"] == 512
