@@ -60,11 +60,6 @@ class GaussianActor(nn.Module):
         log_norm = self.log_std.sum() + 0.5 * math.log(2 * math.pi) * mean.shape[-1]
         return -0.5 * z.square().sum(-1) - log_norm, log_norm + 0.5 * mean.shape[-1]
 
-    def act(self, obs: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
-        """Mean action if ``deterministic`` else a sample (no gradient), (B, act_dim)."""
-        with torch.no_grad():
-            return self(obs) if deterministic else self.distribution(obs).sample()
-
 
 class Critic(nn.Module):
     """State value ``V(obs)``, shape (B,)."""
