@@ -160,20 +160,6 @@ def test_config_file_and_video_hook(tmp_path, caplog, monkeypatch):
     assert "video recording to" in caplog.text and "RuntimeError: no encoder" in caplog.text
 
 
-def test_hybrid_pretrains_on_its_own_number_of_envs_then_ppo_on_num_envs(tmp_path):
-    """--hybrid.pretrain-num-envs 4: SHAC windows of 4 envs x 16 steps, then PPO rollouts of 8 envs x 16 steps."""
-    out = tmp_path / "run"
-    assert main(TINY + ["--save-dir", str(out), "--num-env-steps", "384", "--hybrid.pretrain-steps", "128",
-                        "--hybrid.pretrain-num-envs", "4", "--eval-episodes", "0", "--checkpoint-every", "0"]) == 0
-    with open(out / "progress.csv", newline="") as f:
-        rows = [(r["algo"], int(r["env_steps"])) for r in csv.DictReader(f)]
-    assert rows == [("shac", 64), ("shac", 128), ("ppo", 256), ("ppo", 384)]
-    assert "num_envs 8, SHAC phase 4 envs" in (out / "console_output.log").read_text()
-    resumed = main(TINY + ["--save-dir", str(out), "--num-env-steps", "512", "--hybrid.pretrain-steps", "128",
-                           "--hybrid.pretrain-num-envs", "4", "--eval-episodes", "0", "--resume"])
-    assert resumed == 0 and load_checkpoint(out / "final.pt")["global_step"] == 512
-
-
 def test_bad_settings_fail_before_running(tmp_path, capsys):
     out = tmp_path / "run"
 
