@@ -139,6 +139,8 @@ class RunConfig:
 # The sections as flags: the course assignment's names as aliases, the RUN_WIDE fields hidden (set from RunConfig).
 @dataclass
 class PPOSettings(PPOConfig):
+    """PPO hyperparameters (the hybrid's second phase)."""
+
     num_steps: Annotated[int, _alias("--num-steps")] = PPOConfig.num_steps
     lr: Annotated[float, _alias("--lr")] = PPOConfig.lr
     entropy_coef: Annotated[float, _alias("--entropy-coef")] = PPOConfig.entropy_coef
@@ -155,6 +157,8 @@ class PPOSettings(PPOConfig):
 
 @dataclass
 class SHACSettings(SHACConfig):
+    """SHAC hyperparameters (the hybrid's first phase)."""
+
     num_envs: tyro.conf.Suppress[int] = SHACConfig.num_envs
     num_env_steps: tyro.conf.Suppress[int] = SHACConfig.num_env_steps
     seed: tyro.conf.Suppress[int] = SHACConfig.seed
