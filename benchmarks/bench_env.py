@@ -65,10 +65,9 @@ class SwimCase:
 
     def physics(self):
         """The simulation part of ``SwimVectorEnv.step``."""
-        sim, skip = self.env.sim, self.env.config.control_skip
-        sim.steps(0, skip)
-        sim.copy_slot(skip, 0)
-        self.env.water.copy_last_to_first()
+        from taichi_swim.kernels.state import step
+        env = self.env
+        step(env.sim, env.state, env.control, env._next, env.config.control_skip)
 
     def measure(self, seconds: float):
         import taichi as ti

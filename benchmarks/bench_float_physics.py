@@ -49,8 +49,8 @@ def passive_episode(env, steps: int):
         _, _, _, truncated, info = env.step(zero)
         if truncated.any():
             break
-        z.append(env.sim.get_q(0)[:, 2].mean())
-        vz.append(env.sim.get_qd(0)[:, 2].mean())
+        z.append(env.state.q[:, 2].mean().item())
+        vz.append(env.state.qd[:, 2].mean().item())
         head.append(info["head_height"].mean())
         up.append(np.mean(info["head_above_water"]))
     return np.array(z), np.array(vz), np.array(head), np.array(up)

@@ -1,9 +1,9 @@
 """Forward and backward time of a differentiable rollout (``DiffStepper`` + ``control_step``) and its memory.
 
 Rollout: ``sim = pool.acquire(humanoid_spec(), SimParams(), N, 11, water, requires_grad=True)``,
-``stepper = DiffStepper(sim)``, H repetitions of ``state, pw, Rw = control_step(stepper, state, tau, target,
-mass_scale, max_torque)`` (10 simulation steps each) from the torso at z = 1.3 m in the pool, with random PD targets
-per control step; loss = sum over the H steps of the torso heights ``pw[:, 0, 2]``. Every control input (tau,
+``stepper = DiffStepper(sim)``, H repetitions of ``state = control_step(stepper, state, control, mass_scale,
+max_torque)`` (10 simulation steps each) from the torso at z = 1.3 m in the pool, with random PD targets per
+control step; loss = sum over the H steps of the torso heights ``state.body_pos[:, 0, 2]``. Every control input (tau,
 targets, mass_scale, max_torque) requires a gradient.
 
 Timed: the forward (building the autograd graph) and ``loss.backward()``, best of ``--repeats``, after a warm-up
@@ -18,6 +18,7 @@ the fixed Taichi fields of the simulator (independent of H).
 import argparse
 import os
 import time
+from dataclasses import replace
 
 import numpy as np
 import torch
@@ -77,11 +78,12 @@ class Rollout:
         self.stepper = DiffStepper(self.sim)
         self.n, self.nj = n, spec.num_dofs
         dtype = self.stepper.dtype
+        from taichi_swim.kernels.state import Control, State, place
         q = np.tile(self.sim.default_q(), (n, 1))
         q[:, 2], q[:, 3:7] = START_Z, (1.0, 0.0, 0.0, 0.0)
-        self.sim.set_state(0, q, np.zeros((n, self.sim.model.nv)))
-        self.state0 = [torch.from_numpy(self.sim.get_q(0)), torch.from_numpy(self.sim.get_qd(0))]
-        self.state0 += [torch.from_numpy(f.to_numpy()[0]) for f in self.stepper.water_fields]
+        self.state0 = State.from_q(self.sim, q)
+        place(self.sim, self.state0)
+        self.control = Control.zeros(self.sim)
         self.tau = torch.zeros(n, self.nj, dtype=dtype, requires_grad=True)
         self.mass_scale = torch.tensor(1.0, dtype=dtype, requires_grad=True)
         self.max_torque = torch.tensor(spec.joint_max_torque[1:], dtype=dtype, requires_grad=True)
@@ -90,12 +92,13 @@ class Rollout:
     def forward(self, horizon: int) -> torch.Tensor:
         """Loss of an H-step rollout (graph built)."""
         from taichi_swim.kernels.autodiff import control_step
-        state, loss = tuple(self.state0), 0.0
+        state, loss = self.state0, 0.0
         for _ in range(horizon):
             target = torch.tensor(self.rng.uniform(-0.3, 0.3, (self.n, self.nj)), dtype=self.stepper.dtype,
                                   requires_grad=True)
-            state, pw, _ = control_step(self.stepper, state, self.tau, target, self.mass_scale, self.max_torque)
-            loss = loss + pw[:, 0, 2].sum()
+            control = replace(self.control, tau=self.tau, target=target)
+            state = control_step(self.stepper, state, control, self.mass_scale, self.max_torque)
+            loss = loss + state.body_pos[:, 0, 2].sum()
         return loss
 
     def launches_per_control_step(self) -> tuple[int, int]:
@@ -156,7 +159,7 @@ def main():
         print(f"{water}: first forward {first_fwd:.1f} s, first backward {first_bwd:.1f} s (kernel compilation; less "
               "when Taichi's offline cache has the kernels)", flush=True)
         fwd_launches, bwd_launches = r.launches_per_control_step()
-        fixed_mb = field_bytes(r.sim, r.sim.model, *([r.sim.fluid] if r.sim.fluid is not None else [])) / 2 ** 20
+        fixed_mb = field_bytes(r.sim, r.sim.model, *([r.sim.water] if r.sim.water is not None else [])) / 2 ** 20
         for h in args.horizons:
             best_f = best_b = float("inf")
             for _ in range(args.repeats):
@@ -179,7 +182,7 @@ def main():
           "simulator's Taichi fields with gradients, independent of H)")
 
     print(f"\nwhat the backward does per control step: restore the 10-step window's body states saved by the "
-          f"forward (with a water grid also its water at the fluid-refresh steps), then per simulation step "
+          f"forward (with a water grid also its water at the water-refresh steps), then per simulation step "
           f"recompute its intermediates (3 fast kernels) and run the adjoints of its differentiable launches (one "
           f"kernel per stage, one loop per tree level, serial up to 256 envs on the CPU). Empty kernel launch here: {launch_us:.0f} us.")
     longest = {water: (h, f, b, nf, nb) for water, h, f, b, _, _, nf, nb in results}   # the largest H of each

@@ -17,7 +17,7 @@ import time
 
 
 def build(num_envs: int, workers: int):
-    from taichi_swim.train.config import make_env
+    from taichi_swim.envs import make_env
     from taichi_swim.train.shac import SHAC, SHACConfig
 
     env = make_env("taichi_swim/HumanoidFloat-v0", num_envs, {"control_mode": "torque"}, workers=workers)

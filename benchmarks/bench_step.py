@@ -129,7 +129,7 @@ def worker(envs, threads: int, control_steps: int, seconds: float, barrier: bool
         episodes, elapsed, cpu = timed_episodes(episode, seconds)
         env_steps = n * SKIP * control_steps * episodes
         z = sim.get_q(0)[:, 2]
-        blown = int(sim.blown_up(0).sum())
+        blown = int(State.from_q(sim, sim.get_q(0), sim.get_qd(0)).blown_up(200.0).sum())
         if barrier:
             out[n] = {"steps_per_s": env_steps / elapsed, "cpu_us": 1e6 * cpu / env_steps, "compile_s": compile_s,
                       "final_z": float(np.mean(z)), "blown_up": blown}

@@ -75,7 +75,7 @@ def train(algo: str, seed: int, args, run_dir: Path) -> str:
     cmd += shlex.split(args.train_args)
     if algo == "hybrid":
         pretrain = min(HybridConfig.pretrain_steps, steps // 3) if args.pretrain_steps is None else args.pretrain_steps
-        cmd += ["--pretrain-steps", str(pretrain)]
+        cmd += ["--hybrid.pretrain-steps", str(pretrain)]
     shutil.rmtree(run_dir, ignore_errors=True)
     run_dir.mkdir(parents=True)
     print(f"\n[{algo} seed {seed}] load average (1 min) {os.getloadavg()[0]:.1f}; {' '.join(cmd[1:])}", flush=True)
@@ -117,7 +117,7 @@ class EvalEnvs:
         self.num_envs, self.envs = num_envs, {}
 
     def get(self, env_name: str, kwargs: dict):
-        from taichi_swim.train.config import make_env
+        from taichi_swim.envs import make_env
 
         key = (env_name, json.dumps(kwargs, sort_keys=True, default=str))    # kwargs may hold dicts
         if key not in self.envs:
@@ -142,7 +142,7 @@ def evaluate_run(run_dir: Path, envs: EvalEnvs, num_trajs: int, seed: int, budge
     ``budget`` seconds of the run's wall clock, on the env configuration the run trained with."""
     from taichi_swim.evaluate import evaluate_policy, load_policy
     from taichi_swim.train.checkpoint import load_checkpoint
-    from taichi_swim.train.config import settings_from_saved
+    from taichi_swim.train.config import TrainConfig
 
     wall = {int(r["iteration"]): float(r["wall_time"]) for r in read_progress(run_dir)}
     rows = []
@@ -152,8 +152,8 @@ def evaluate_run(run_dir: Path, envs: EvalEnvs, num_trajs: int, seed: int, budge
                 path.stem == "final" and rows and rows[-1]["iteration"] == payload["iteration"]):
             continue
         actor, normalizer, config = load_policy(path)
-        settings = settings_from_saved(config)
-        env = envs.get(settings.run.env_name, settings.env_kwargs)
+        run = TrainConfig.from_saved(config).run
+        env = envs.get(run.env_name, run.env_kwargs)
         result = evaluate_policy(env, actor, normalizer, num_trajs, deterministic=True, seed=seed + 10_000)
         phase = payload["trainer"].get("phase")
         rows.append(dict(checkpoint=path.stem + (f" [{phase}]" if phase else ""), iteration=payload["iteration"],

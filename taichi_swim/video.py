@@ -134,7 +134,7 @@ class _FrameSource:
     def __call__(self, t: float) -> np.ndarray:
         if self.renderer is None:
             return self.base.render_frame(0, self.width, self.height, self.camera)
-        torso = self.base.sim.get_q(0)[0, :3]
+        torso = self.base.state.q[0, :3].numpy()
         return self.renderer.render(self.base.scene(0), Camera.follow(torso, mode="orbit", t=t))
 
 

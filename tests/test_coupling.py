@@ -31,8 +31,8 @@ def place(sim, z, tilt=0.0, vz=0.0):
     qd = np.zeros((sim.N, sim.model.nv))
     qd[:, 2] = vz
     sim.set_state(0, q, qd)
-    if sim.fluid.has_grid:
-        sim.fluid.reset()
+    if sim.water.has_grid:
+        sim.water.reset()
     sim.settle_water(np.ones(sim.N, dtype=bool))
 
 
@@ -41,7 +41,7 @@ def advance(sim, seconds, every=None):
     for _ in range(int(round(seconds * 48))):
         sim.steps(0, 10)
         sim.copy_slot(10, 0)
-        sim.fluid.copy_last_to_first()
+        sim.water.copy_last_to_first()
         if every is not None:
             out.append(every(sim))
     return out
@@ -54,7 +54,7 @@ def test_half_density_box_floats_at_half_depth_and_is_stable():
 
     def fraction(s):
         q = s.get_q(0)[0]
-        local = 2.0 + bilinear(torch.from_numpy(s.fluid.eta_numpy(0))[:1], torch.tensor([[q[0]]]),
+        local = 2.0 + bilinear(torch.from_numpy(s.water.eta_numpy(0))[:1], torch.tensor([[q[0]]]),
                                torch.tensor([[q[1]]]), 8.0).item()       # the surface right under the box
         return (local - (q[2] - BOX[2] / 2)) / BOX[2]
     submerged = float(np.mean(advance(sim, 2.0, fraction)))            # average over the residual bobbing
@@ -73,12 +73,12 @@ def test_body_at_rest_in_still_water_stays_at_rest(resolution):
     z_eq = 2.0 - (500 / RHO_W - 0.5) * BOX[2]
     place(sim, z_eq)
     q0 = sim.get_q(0).copy()
-    e0 = sim.fluid.wave_energy(0)          # the settled surface, raised by the displaced volume / pool area
+    e0 = sim.water.wave_energy(0)          # the settled surface, raised by the displaced volume / pool area
     heights = advance(sim, 10.0, lambda s: s.get_q(0)[0, 2])
     drift = np.abs(np.array(heights) - q0[0, 2]).max()
     horizontal = np.abs(sim.get_q(0)[:, :2] - q0[:, :2]).max()
-    eta = np.abs(sim.fluid.eta_numpy(0)).max()
-    growth = (sim.fluid.wave_energy(0) / e0).max()
+    eta = np.abs(sim.water.eta_numpy(0)).max()
+    growth = (sim.water.wave_energy(0) / e0).max()
     print(f"{resolution}^2, at rest for 10 s: vertical drift {drift * 1e3:.3f} mm, horizontal {horizontal * 1e3:.3f} mm,"
           f" max |eta| {eta:.2e} m, wave energy x{growth:.4f}")
     assert drift < 2e-3 and horizontal < 1e-4 and eta < 1e-3 and growth < 1.01
@@ -100,18 +100,18 @@ def test_sinking_box_reaches_linear_drag_terminal_velocity():
 def test_dropped_box_makes_waves_that_reach_the_walls_and_waves_move_a_floating_box():
     sim, _ = box_sim(500.0)
     place(sim, 2.4)
-    wall = advance(sim, 2.0, lambda s: np.abs(s.fluid.eta_numpy(0)[0, :2, :]).max())
+    wall = advance(sim, 2.0, lambda s: np.abs(s.water.eta_numpy(0)[0, :2, :]).max())
     print(f"max |eta| next to the wall after the drop: {max(wall):.2e} m")
     assert wall[0] < 1e-6 < 1e-4 < max(wall)
     # a wave passing a floating box moves it: env 1 gets a bump 2 m away, env 0 stays still
     z_eq = 2.0 - (500 / RHO_W - 0.5) * BOX[2]
     place(sim, z_eq)
-    eta = sim.fluid.eta_numpy(0)
-    x = -4 + (np.arange(sim.fluid.R) + 0.5) * sim.fluid.dx
+    eta = sim.water.eta_numpy(0)
+    x = -4 + (np.arange(sim.water.R) + 0.5) * sim.water.dx
     eta[1] = 0.05 * np.exp(-((x[:, None] + 2.0) ** 2 + x[None, :] ** 2) / 0.3)
     di = np.zeros_like(eta)
-    di[:] = sim.fluid.disp_in.to_numpy()[0]
-    sim.fluid.set_state(0, eta, disp_in=di)
+    di[:] = sim.water.disp_in.to_numpy()[0]
+    sim.water.set_state(0, eta, disp_in=di)
     paths = np.array(advance(sim, 1.5, lambda s: s.get_q(0)[:, :3].copy()))
     moved = np.abs(paths[:, 1] - paths[:, 0]).max(axis=0)
     print(f"wave-induced displacement of the floating box (x, y, z): {moved}")
@@ -128,6 +128,6 @@ def test_sixty_seconds_of_random_max_torque_swimming_stays_finite():
         obs, reward, term, trunc, info = env.step(rng.choice([-1.0, 1.0], size=(2, 23)))
         blown += int(info["blown_up"].sum())
         assert np.all(np.isfinite(obs)) and np.all(np.isfinite(reward))
-    assert np.all(np.isfinite(env.water.eta_numpy(0)))
+    assert np.all(np.isfinite(env.state.water_eta.numpy()))
     assert blown == 0
     env.close()

@@ -6,6 +6,7 @@ import taichi_swim
 from taichi_swim.kernels import pool
 from taichi_swim.kernels.articulation import Model, SimParams
 from taichi_swim.kernels.dynamics import Simulator
+from taichi_swim.kernels.state import State
 from taichi_swim.model.urdf import humanoid_spec
 
 from models import chain_spec
@@ -221,6 +222,6 @@ def test_sixty_seconds_of_random_max_torque_stays_finite():
     qd = sim.get_qd(0)
     print(f"after 60 s of random max torques: max |q̇| {np.abs(qd).max():.1f}, torso z {sim.get_q(0)[:, 2]}")
     assert np.all(np.isfinite(sim.get_q(0))) and np.all(np.isfinite(qd))
-    assert not sim.blown_up(0, qd_limit=2000.0).any()
+    assert not State.from_q(sim, sim.get_q(0), sim.get_qd(0)).blown_up(qd_limit=2000.0).any()
     assert np.all(sim.get_q(0)[:, 2] > -0.05)     # never through the floor
     pool.release(sim)

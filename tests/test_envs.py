@@ -2,6 +2,7 @@
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 
 import taichi_swim
 import taichi_swim.envs  # noqa: F401  (registers the ids)
@@ -112,7 +113,7 @@ def test_merged_worker_infos_fill_keys_only_some_workers_returned():
 def test_zero_noise_reset_is_exactly_the_start_state():
     env = SwimVectorEnv(N, water="flat", reset_noise_q=0.0, reset_noise_qd=0.0)
     env.reset(seed=5)
-    q, qd = env.sim.get_q(0), env.sim.get_qd(0)
+    q, qd = env.state.q.numpy(), env.state.qd.numpy()
     expected = np.zeros_like(q)
     expected[:, 2], expected[:, 3] = 1.3, 1.0
     assert np.array_equal(q, expected)
@@ -180,15 +181,32 @@ def test_invalid_actions_raise_or_are_zeroed_without_poisoning_state():
     env.close()
 
 
-def test_blown_up_env_is_reset_and_flagged():
-    env = SwimVectorEnv(N, water="flat")
+@pytest.mark.parametrize("water", ["flat", "grid"])
+@pytest.mark.parametrize("fault", ["fast joint", "nan velocity", "nan water"])
+def test_blown_up_env_is_reset_and_flagged_with_nothing_non_finite_leaving_the_env(water, fault):
+    env = SwimVectorEnv(N, water=water)
     env.reset(seed=0)
-    q, qd = env.sim.get_q(0), env.sim.get_qd(0)
-    qd[2, 10] = 1e6
-    env.sim.set_state(0, q, qd)
-    obs, reward, term, trunc, info = env.step(np.zeros((N, 23)))
-    assert info["blown_up"][2] and term[2] and not info["blown_up"][0]
-    assert np.all(np.isfinite(obs)) and env.elapsed[2] == 0
+    if fault == "nan water" and water == "flat":
+        pytest.skip("flat water has no state")
+    if fault == "fast joint":
+        env.state.qd[2, 10] = 1e6
+    elif fault == "nan velocity":
+        env.state.qd[2, 0] = float("nan")
+    else:
+        env.state.water_eta[2, 3, 4] = float("nan")
+    for _ in range(2):                          # the env goes on from the reset: the next step is clean
+        obs, reward, term, trunc, info = env.step(np.zeros((N, 23)))
+        arrays = [obs, reward, info["final_obs"]] + [v for k, v in info.items() if k.startswith(("reward_", "head_"))]
+        assert all(np.isfinite(np.asarray(x, dtype=np.float64)).all() for x in arrays)
+        assert info["blown_up"][2] and term[2] and not info["blown_up"][[0, 1, 3]].any() and env.elapsed[2] == 0
+        assert reward[2] == 0.0 and not info["head_above_water"][2] and np.all(info["final_obs"][2] == 0.0)
+        assert np.isfinite(env.state.qd.numpy()).all() and env.state.blown_up(1000.0).sum() == 0
+        if fault == "nan water":
+            env.state.water_eta[2, 3, 4] = float("nan")
+        elif fault == "nan velocity":
+            env.state.qd[2, 0] = float("nan")
+        else:
+            env.state.qd[2, 10] = 1e6
     env.close()
 
 
@@ -199,7 +217,7 @@ def test_default_body_floats_and_five_percent_heavier_sinks_without_control():
         env.reset(seed=0)
         for _ in range(4 * 48):
             env.step(np.zeros((N, 23)))
-        heights[scale] = env.sim.get_q(0)[:, 2].mean()
+        heights[scale] = env.state.q[:, 2].mean().item()
         env.close()
     print("torso height after 4 s (start 1.3 m):", heights)
     assert heights[1.0] > 1.35          # rises from 1.3 m
@@ -257,3 +275,33 @@ def test_vector_env_follows_gymnasium_vector_conventions_like_sync_vector_env():
             np.testing.assert_allclose(info_n["final_obs"], final_s, rtol=1e-6, atol=1e-6)
     native.close()
     sync.close()
+
+
+@pytest.mark.parametrize("control_mode", ["position", "torque"])
+def test_step_and_diff_step_share_one_step_core(control_mode):
+    """The fast ``step`` and the differentiable ``diff_step`` from the same seed on the same actions: the same
+    observations, rewards, terminations, truncations and info, through time-outs (episodes of 4 steps) and a
+    blow-up (env 1 at step 5, reset and flagged by both)."""
+    fast, diff = (SwimVectorEnv(2, control_mode=control_mode, episode_length=4) for _ in range(2))
+    obs, _ = fast.reset(seed=11)
+    diff_obs = diff.diff_reset(seed=11)
+    np.testing.assert_array_equal(obs, diff_obs.numpy())
+    rng = np.random.default_rng(0)
+    for t in range(9):
+        if t == 5:
+            fast.state.qd[1, 10] = 1e6
+            with torch.no_grad():
+                diff._dstate.qd[1, 10] = 1e6
+        actions = rng.uniform(-1.2, 1.2, (2, 23))
+        got = fast.step(actions)
+        want = diff.diff_step(torch.tensor(actions, dtype=torch.float32))
+        for name, a, b in zip(("obs", "reward", "terminated", "truncated"), got[:4], want[:4]):
+            np.testing.assert_allclose(a, b.detach().numpy(), rtol=1e-5, atol=1e-6, err_msg=f"{name}, step {t}")
+        info, diff_info = got[4], want[4]
+        assert set(diff_info) == set(info) - {"_final_obs", "episode"}, (sorted(info), sorted(diff_info))
+        for key, value in diff_info.items():
+            np.testing.assert_allclose(np.asarray(info[key], dtype=np.float64), value.detach().numpy(), rtol=1e-5,
+                                       atol=1e-6, err_msg=f"info[{key!r}], step {t}")
+        assert bool(got[2][1]) == (t == 5) and bool(got[3][0]) == (t in (3, 7))
+    fast.close()
+    diff.close()

@@ -7,6 +7,8 @@ and in flat water, driven through ``control_step``. The 23-DoF humanoid task env
 avoided by the chosen states: the body stays in contact or out of it for the whole horizon, away from joint
 limits and fully submerged.
 """
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -15,6 +17,7 @@ from taichi_swim.kernels import pool
 from taichi_swim.kernels.articulation import Model, SimParams
 from taichi_swim.kernels.autodiff import DiffStepper, control_step
 from taichi_swim.kernels.dynamics import Simulator
+from taichi_swim.kernels.state import Control, State
 from taichi_swim.kernels.water import WaterConfig, WaterGrid
 
 from gradcheck import check_directional
@@ -46,19 +49,28 @@ def flat_stepper():
     return DiffStepper(sim)
 
 
-def start_state(stepper, z, rng):
+def start_state(stepper, z, rng) -> State:
+    """Torso at height z [m], random joint angles and velocities, a random small wave (grid water), still
+    water velocities."""
     sim = stepper.sim
     q = torch.tensor(np.tile(sim.default_q(), (N, 1)))
     q[:, 2] = z
     q[:, 7:] = torch.tensor(rng.uniform(-0.4, 0.4, (N, 2)))
     qd = torch.tensor(rng.normal(scale=0.2, size=(N, sim.model.nv)))
-    if not stepper.water_fields:
-        return [q, qd]
-    R = sim.fluid.R
-    eta = torch.tensor(rng.normal(scale=0.005, size=(N, R, R)))
-    zeros = [torch.zeros(N, R + 1, R, dtype=torch.float64), torch.zeros(N, R, R + 1, dtype=torch.float64),
-             torch.zeros(N, R, R, dtype=torch.float64)]
-    return [q, qd, eta] + zeros
+    state = replace(State.zeros(sim), q=q, qd=qd)
+    if sim.has_grid:
+        state.water_eta = torch.tensor(rng.normal(scale=0.005, size=state.water_eta.shape))
+    return state
+
+
+def control(sim, tau, target) -> Control:
+    """Joint torques and PD targets (N, nj), no external wrench."""
+    return replace(Control.zeros(sim), tau=tau, target=target)
+
+
+def state_weights(stepper, state, rng) -> dict:
+    """{state field: random weights} for the loss term sum(w * field) of every field a step writes."""
+    return {name: torch.tensor(rng.normal(size=getattr(state, name).shape)) for name in stepper.state_names}
 
 
 def lowest_corner(stepper, q) -> np.ndarray:
@@ -80,10 +92,10 @@ def lowest_corner(stepper, q) -> np.ndarray:
 def on_the_floor(stepper, state, depth=0.003):
     """``state`` with the arm raised (first joint + pi) and each env's body lowered so that its lowest corner is
     ``depth`` [m] in the floor: the box lies on the floor, the arm above it."""
-    q = state[0].clone()
+    q = state.q.clone()
     q[:, 7] += np.pi
     q[:, 2] -= torch.from_numpy(lowest_corner(stepper, q) + depth)
-    return [q] + list(state[1:])
+    return replace(state, q=q)
 
 
 def assert_stays_on_the_floor(stepper, state, targets, mass_scale, max_torque):
@@ -94,21 +106,22 @@ def assert_stays_on_the_floor(stepper, state, targets, mass_scale, max_torque):
     width = stepper.sim.model.params.contact_width
     with torch.no_grad():
         for target in targets:
-            state, _, _ = control_step(stepper, state, tau, target, mass_scale, max_torque)
-            low = lowest_corner(stepper, state[0])
+            state = control_step(stepper, state, control(stepper.sim, tau, target), mass_scale, max_torque)
+            low = lowest_corner(stepper, state.q)
             assert (low < 5 * width).all(), f"the body left the floor: lowest corners {low} m"
 
 
 def rollout_loss(stepper, state, targets, mass_scale, max_torque, weights, drag=None):
     """Weighted sum of head-height-like, displacement and state terms after len(targets) control steps."""
     tau = torch.zeros(N, 2, dtype=torch.float64)
-    start_x = state[0][:, 0]
+    start_x = state.q[:, 0]
     loss = 0.0
     for target in targets:
-        state, pw, Rw = control_step(stepper, state, tau, target, mass_scale, max_torque, drag)
-        loss = loss + pw[:, 2, 2].sum() + Rw[:, 1, 0, 2].sum()          # link height, link tilt
-    loss = loss + (state[0][:, 0] - start_x).sum()                       # forward displacement
-    return loss + sum((w * s).sum() for w, s in zip(weights, state))
+        state = control_step(stepper, state, control(stepper.sim, tau, target), mass_scale, max_torque, drag)
+        loss = loss + state.body_pos[:, 2, 2].sum() + state.body_rot[:, 1, 0, 2].sum()   # link height, link tilt
+        loss = loss + state.body_lin_vel[:, 2, 0].sum() + state.body_ang_vel[:, 1, 1].sum()
+    loss = loss + (state.q[:, 0] - start_x).sum()                       # forward displacement
+    return loss + sum((w * getattr(state, name)).sum() for name, w in weights.items())
 
 
 def test_one_simulation_step_of_the_body_alone():
@@ -125,11 +138,14 @@ def test_one_simulation_step_of_the_body_alone():
     qd = torch.tensor(rng.normal(scale=0.5, size=(N, sim.model.nv)))
     tau = torch.tensor(rng.normal(scale=3.0, size=(N, 2)))
     wq, wqd = torch.tensor(rng.normal(size=q.shape)), torch.tensor(rng.normal(size=qd.shape))
+    wv, ww = (torch.tensor(rng.normal(size=(N, sim.model.nb, 3))) for _ in range(2))
     ms, mt = torch.tensor(1.0, dtype=torch.float64), torch.full((2,), 1e3, dtype=torch.float64)
 
     def f(q, qd, tau, ms):
-        (q1, qd1), pw, _ = control_step(body, (q, qd), tau, torch.zeros_like(tau), ms, mt)
-        return (wq * q1).sum() + (wqd * qd1).sum() + pw[:, 2].sum()
+        start = replace(State.zeros(sim), q=q, qd=qd)
+        s = control_step(body, start, control(sim, tau, torch.zeros_like(tau)), ms, mt)
+        return ((wq * s.q).sum() + (wqd * s.qd).sum() + s.body_pos[:, 2].sum() + (wv * s.body_lin_vel).sum()
+                + (ww * s.body_ang_vel).sum())
     check_directional(f, [q, qd, tau, ms], ["q", "qd", "tau", "mass_scale"], rng)
     pool.release(sim)
 
@@ -137,15 +153,15 @@ def test_one_simulation_step_of_the_body_alone():
 def test_one_control_step_with_water(stepper):
     rng = np.random.default_rng(0)
     state = start_state(stepper, 1.0, rng)
-    weights = [torch.tensor(rng.normal(size=s.shape)) for s in state]
+    weights = state_weights(stepper, state, rng)
     target = torch.tensor(rng.uniform(-0.3, 0.3, (N, 2)))
     ms, mt = torch.tensor(1.0, dtype=torch.float64), torch.full((2,), 20.0, dtype=torch.float64)
 
     drag = stepper.default_drag()
 
     def f(q, qd, eta, target, ms, mt, drag):
-        return rollout_loss(stepper, [q, qd, eta] + state[3:], [target], ms, mt, weights, drag)
-    check_directional(f, [state[0], state[1], state[2], target, ms, mt, drag],
+        return rollout_loss(stepper, replace(state, q=q, qd=qd, water_eta=eta), [target], ms, mt, weights, drag)
+    check_directional(f, [state.q, state.qd, state.water_eta, target, ms, mt, drag],
                       ["q", "qd", "eta", "target", "mass_scale", "max_torque", "drag_coef"], rng)
 
 
@@ -153,8 +169,8 @@ def floor_rollout(stepper, rng):
     """Loss f(targets, ms) of 16 control steps of the box lying on the floor under 2 m of water (PD targets about
     the start pose, checked to keep it on the floor), with its inputs (targets (16, N, 2), mass scale)."""
     state = on_the_floor(stepper, start_state(stepper, 0.0, rng))
-    weights = [torch.zeros_like(s) for s in state]
-    targets = state[0][:, 7:] + torch.tensor(rng.uniform(-0.3, 0.3, (16, N, 2)))
+    weights = {}
+    targets = state.q[:, 7:] + torch.tensor(rng.uniform(-0.3, 0.3, (16, N, 2)))
     ms, mt = torch.tensor(SINKING_MASS_SCALE, dtype=torch.float64), torch.full((2,), 20.0, dtype=torch.float64)
     assert_stays_on_the_floor(stepper, state, targets, ms, mt)
 
@@ -197,7 +213,7 @@ def test_thread_pool_loops_give_the_serial_loops_gradients(flat_stepper):
     assert sim.serial_levels
     params = sim.model.params
     pooled = Simulator(Model(sim.model.spec, params, requires_grad=True), N, sim.T, requires_grad=True,
-                       fluid=WaterGrid(WaterConfig(mode="flat", dt=params.dt), N, sim.T, requires_grad=True),
+                       water=WaterGrid(WaterConfig(mode="flat", dt=params.dt), N, sim.T, requires_grad=True),
                        serial_levels=False)
     gradients = []
     for stepper in (flat_stepper, DiffStepper(pooled)):
@@ -211,18 +227,19 @@ def test_thread_pool_loops_give_the_serial_loops_gradients(flat_stepper):
 
 
 def test_grid_water_backward_from_saved_window_matches_refill(stepper, monkeypatch):
-    """Grid water: the backward restoring each window's body slots and the water of its fluid-refresh steps gives
+    """Grid water: the backward restoring each window's body slots and the water of its water-refresh steps gives
     the gradient of refilling every slot with the fast kernels (the water adjoints read no other slot), for the
     start state, the water and the targets of three control steps."""
     rng = np.random.default_rng(6)
     state = start_state(stepper, 1.0, rng)
-    weights = [torch.tensor(rng.normal(size=s.shape)) for s in state]
+    weights = state_weights(stepper, state, rng)
     targets = torch.tensor(rng.uniform(-0.3, 0.3, (3, N, 2)))
     ms, mt = torch.tensor(1.0, dtype=torch.float64), torch.full((2,), 20.0, dtype=torch.float64)
 
     def gradients():
-        xs = [x.clone().requires_grad_(True) for x in state[:3] + [targets]]
-        rollout_loss(stepper, xs[:3] + state[3:], list(xs[3]), ms, mt, weights).backward()
+        xs = [x.clone().requires_grad_(True) for x in (state.q, state.qd, state.water_eta, targets)]
+        rollout_loss(stepper, replace(state, q=xs[0], qd=xs[1], water_eta=xs[2]), list(xs[3]), ms, mt,
+                     weights).backward()
         return [x.grad for x in xs]
     saved = gradients()
     assert len(stepper.capture_window()) > 2, "grid water should save the window's slots"
@@ -241,8 +258,8 @@ def test_torch_bridge_passes_gradcheck(stepper):
     tau = torch.zeros(N, 2, dtype=torch.float64)
 
     def f(target):
-        new, pw, _ = control_step(stepper, state, tau, target, ms, mt)
-        return new[0][:, 7:], pw[:, 2]
+        new = control_step(stepper, state, control(stepper.sim, tau, target), ms, mt)
+        return new.q[:, 7:], new.body_pos[:, 2]
     target = torch.tensor(rng.uniform(-0.3, 0.3, (N, 2)), requires_grad=True)
     assert torch.autograd.gradcheck(f, (target,), eps=1e-6, atol=1e-6, rtol=1e-4)
 
@@ -266,8 +283,8 @@ def test_gradient_through_48_control_steps_matches_finite_differences(stepper):
     def f(targets):
         s, loss = state, 0.0
         for target in targets:
-            s, pw, _ = control_step(stepper, s, tau, target, ms, mt)
-            loss = loss + pw[:, 0, 2].sum()
+            s = control_step(stepper, s, control(stepper.sim, tau, target), ms, mt)
+            loss = loss + s.body_pos[:, 0, 2].sum()
         return loss
     x = targets.clone().requires_grad_(True)
     f(x).backward()

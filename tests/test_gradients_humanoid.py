@@ -5,9 +5,9 @@ import pytest
 import torch
 
 from gradcheck import check_directional
+from taichi_swim.envs.swim import OBS_SCALES
 
 N = 2
-HEAD_COLUMN = 23 + 23 + 1 + 6 + 3 + 3     # observation entry: head height above the surface x 2 (env docstring)
 
 
 @pytest.fixture(scope="module")
@@ -26,15 +26,18 @@ def test_humanoid_env_rollout_losses(humanoid_env, loss_name):
     rng = np.random.default_rng(4)
     actions = torch.tensor(rng.uniform(-1, 1, (3, N, env.single_action_space.shape[0])))
 
+    head = env.obs_layout["head_height"]
+    head_scale = OBS_SCALES["head_height"]
+
     def loss(actions):
         env.diff_reset(seed=7)
-        start_x = env._dstate[0][:, 0]
+        start_x = env._dstate.q[:, 0]
         total_reward, head_depth = 0.0, 0.0
         for a in actions:
             obs, reward, _, _, _ = env.diff_step(a, dtype=torch.float64)
             total_reward = total_reward + reward.sum()
-            head_depth = head_depth - obs[:, HEAD_COLUMN].sum() / 2.0
+            head_depth = head_depth - obs[:, head].sum() * head_scale
         losses = {"total_reward": total_reward, "head_depth": head_depth,
-                  "forward_displacement": (env._dstate[0][:, 0] - start_x).sum()}
+                  "forward_displacement": (env._dstate.q[:, 0] - start_x).sum()}
         return losses[loss_name]
     check_directional(loss, [actions], [loss_name], rng)

@@ -17,6 +17,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from .. import runtime
 from ..kernels import pool
 from ..kernels.articulation import SimParams
+from ..kernels.state import Control, State, place, step
 from ..kernels.water import WaterConfig
 from ..model.urdf import humanoid_spec
 
@@ -34,6 +35,27 @@ REWARD_PRESETS = {
     "forward": dict(head_above_water=0.5, head_clearance=0.0, surface_distance=0.5, rise=0.5, upright=0.1,
                     forward_velocity=1.0, joint_velocity=0.05, joint_limit=0.05, torque=0.05, alive=0.0),
 }
+
+#: the observation's entries in order, each with its scale: the observation holds quantity / scale (sizes and
+#: columns: ``observation_layout``)
+OBS_SCALES = {"joint_angles": 1.0, "joint_velocities": 10.0, "torso_height": 1.0, "torso_axes": 1.0,
+              "torso_velocity": 2.0, "torso_angular_velocity": 5.0, "head_height": 0.5, "effector_positions": 1.0,
+              "pd_targets": 1.0, "submerged_fractions": 1.0}
+
+
+def observation_layout(num_joints: int, num_geoms: int, position_mode: bool) -> dict[str, slice]:
+    """{entry name: column slice} of the observation, in ``OBS_SCALES`` order (pd_targets only in position
+    mode)."""
+    sizes = {"joint_angles": num_joints, "joint_velocities": num_joints, "torso_height": 1, "torso_axes": 6,
+             "torso_velocity": 3, "torso_angular_velocity": 3, "head_height": 1,
+             "effector_positions": 3 * len(END_EFFECTORS), "pd_targets": num_joints if position_mode else 0,
+             "submerged_fractions": num_geoms}
+    layout, start = {}, 0
+    for name in OBS_SCALES:
+        if sizes[name]:
+            layout[name] = slice(start, start + sizes[name])
+            start += sizes[name]
+    return layout
 
 HEAD_OFFSET = (0.0, 0.0, 0.19)      # head centre in the torso frame (m)
 HEAD_CLEARANCE = 0.15               # head height above the surface where the head_clearance term saturates (m)
@@ -54,8 +76,8 @@ class SwimConfig:
     """torque mode: scale max torque by 1/(1+(q̇/limit)²) [rad/s]; 0 = off"""
     control_skip: int = 10
     """simulation steps per control step"""
-    fluid_refresh: int = 5
-    """fluid forces are recomputed every this many simulation steps (must divide control_skip)"""
+    water_refresh: int = 5
+    """water forces are recomputed every this many simulation steps (must divide control_skip)"""
     episode_length: int = 240
     """control steps per episode (then truncated)"""
     water: str = "grid"
@@ -90,9 +112,9 @@ class SwimConfig:
         need(self.task in ("float", "forward"), "task", "must be 'float' or 'forward'")
         need(self.control_mode in ("position", "torque"), "control_mode", "must be 'position' or 'torque'")
         need(self.water in ("grid", "flat"), "water", "must be 'grid' or 'flat'")
-        for name in ("control_skip", "fluid_refresh", "episode_length"):
+        for name in ("control_skip", "water_refresh", "episode_length"):
             need(isinstance(getattr(self, name), int) and getattr(self, name) >= 1, name, "must be a positive int")
-        need(self.control_skip % self.fluid_refresh == 0, "fluid_refresh", "must divide control_skip")
+        need(self.control_skip % self.water_refresh == 0, "water_refresh", "must divide control_skip")
         for name in ("action_scale", "mass_scale", "drag_coef", "blowup_velocity"):
             need(math.isfinite(getattr(self, name)) and getattr(self, name) > 0, name, "must be finite and > 0")
         for name in ("reset_noise_q", "reset_noise_qd", "water_damping", "torque_speed_limit"):
@@ -123,12 +145,13 @@ class SwimVectorEnv(VectorEnv):
     Action (23,), in [-1, 1]: position mode changes the PD targets by ``action_scale``·a per control step;
     torque mode applies a·max torque. Out-of-range actions are clipped; NaN/inf follow ``invalid_action``.
 
-    Observation (float32), every entry of order one:
-      joint angles q [rad] (23) · joint velocities q̇/10 [rad/s] (23) · torso height − surface z [m] (1) ·
-      torso x and z axes in world (6) · torso velocity /2 [m/s] (3, world) · torso angular velocity /5 [rad/s]
-      (3, torso frame) · head height above the local water surface ×2 [m] (1) · feet and hands positions
-      relative to the torso in the torso frame [m] (12) · PD targets [rad] (23, position mode only) ·
-      submerged fraction of every box (16).
+    Observation (float32), every entry of order one, in the order of ``obs_layout`` ({name: column slice},
+    from ``observation_layout``; each quantity divided by ``OBS_SCALES[name]``):
+      joint_angles q [rad] (23) · joint_velocities q̇ [rad/s] (23) · torso_height − surface z [m] (1) ·
+      torso_axes: torso x and z axes in world (6) · torso_velocity [m/s] (3, world) · torso_angular_velocity
+      [rad/s] (3, torso frame) · head_height above the local water surface [m] (1) · effector_positions: feet
+      and hands relative to the torso in the torso frame [m] (12) · pd_targets [rad] (23, position mode only) ·
+      submerged_fractions of every box (16).
 
     Reward: the weighted sum of named terms, each bounded in [-1, 1] (``info["reward_<term>"]`` holds the
     weighted terms, which add up exactly to the reward): head_above_water (smooth indicator of the head
@@ -142,13 +165,17 @@ class SwimVectorEnv(VectorEnv):
     Task metrics in ``info`` (per env): ``head_above_water`` (bool, head centre above the local surface),
     ``head_height`` (head centre minus local surface z [m], negative under water), ``forward_velocity`` [m/s].
 
-    Episodes end by time-out only (``truncated``) unless the simulation blows up: that env is reset and
-    flagged (``info["blown_up"]``, ``terminated``). Autoreset is same-step: the returned observation of a
+    Episodes end by time-out only (``truncated``) unless the simulation blows up (``State.blown_up``): that
+    env is reset and flagged (``info["blown_up"]``, ``terminated``), its reward, reward terms, task metrics
+    and final observation are zeros (no NaN leaves the env). Autoreset is same-step: the returned observation of a
     finished env is its new episode's first; ``info["final_obs"]`` holds the last one.
     ``reset(options={"stagger": True})`` starts each env's first episode at a random elapsed step in
     [0, episode_length), so that the batch's time-outs (truncations) are spread over time rather than all at once;
     ``{"stagger": k}`` (an int) draws the elapsed steps from the multiples of k below episode_length.
     ``diff_reset`` takes the same options.
+
+    ``state`` (a ``taichi_swim.kernels.state.State``) is the batch's current simulation state; ``step`` and
+    ``diff_step`` advance it through the same ``_finish_step`` (observation, reward, termination, info).
     """
 
     metadata = {"render_modes": ["rgb_array"], "autoreset_mode": AutoresetMode.SAME_STEP, "render_fps": 48}
@@ -170,15 +197,19 @@ class SwimVectorEnv(VectorEnv):
         params = SimParams(position_control=config.control_mode == "position",
                            torque_speed_limit=config.torque_speed_limit)
         water = WaterConfig(mode=config.water, resolution=config.grid_resolution, damping=config.water_damping,
-                            drag_coef=config.drag_coef, dt=params.dt, refresh_every=config.fluid_refresh)
+                            drag_coef=config.drag_coef, dt=params.dt, refresh_every=config.water_refresh)
         self.sim = pool.acquire(spec, params, self.num_envs, config.control_skip + 1, water, owner=self)
         self._lease = self.sim._lease
-        self.model, self.water = self.sim.model, self.sim.fluid
+        self.model, self.water = self.sim.model, self.sim.water
         self.nj = spec.num_dofs
         self.max_torque = spec.joint_max_torque[1:].astype(np.float64)
         self.lower, self.upper = spec.joint_lower[1:].astype(np.float64), spec.joint_upper[1:].astype(np.float64)
         self.effector_bodies = [spec.body_names.index(n) for n in END_EFFECTORS]
-        self.obs_dim = 23 + 23 + 1 + 6 + 3 + 3 + 1 + 12 + (23 if self.position_mode else 0) + self.model.ng
+        self.obs_layout = observation_layout(self.nj, self.model.ng, self.position_mode)
+        self.obs_dim = max(s.stop for s in self.obs_layout.values())
+        self.state = State.reference(self.sim)
+        self._next = State.zeros(self.sim)
+        self.control = Control.zeros(self.sim)
         self.single_observation_space = gym.spaces.Box(-np.inf, np.inf, (self.obs_dim,), np.float32)
         self.single_action_space = gym.spaces.Box(-1.0, 1.0, (self.nj,), np.float32)
         self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, self.num_envs)
@@ -235,49 +266,42 @@ class SwimVectorEnv(VectorEnv):
         q[:, 7:] = self._rng.uniform(-c.reset_noise_q, c.reset_noise_q, (n, self.nj))
         qd = np.zeros((n, self.model.nv))
         qd[:, 6:] = self._rng.uniform(-c.reset_noise_qd, c.reset_noise_qd, (n, self.nj))
-        self.sim.set_state(0, q, qd, envs)
+        rows = torch.from_numpy(np.asarray(envs))
+        self.state.q[rows] = torch.from_numpy(q).to(self.state.q.dtype)
+        self.state.qd[rows] = torch.from_numpy(qd).to(self.state.qd.dtype)
         mask = np.zeros(self.num_envs, dtype=bool)
         mask[envs] = True
-        self.water.reset(mask)
-        self.sim.settle_water(mask)
+        place(self.sim, self.state, mask)
         self.targets[envs] = 0.0
         self.elapsed[envs] = 0
         self.episode_return[envs] = 0.0
 
-    def _check_actions(self, actions) -> tuple[np.ndarray, np.ndarray]:
-        a = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, self.nj)
-        bad = ~np.all(np.isfinite(a), axis=1)
+    def _check_actions(self, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Actions (N, nj) clipped to [-1, 1], and (N,) bool: which envs had NaN/inf (zeroed or raised as
+        ``invalid_action`` says)."""
+        a = actions.reshape(self.num_envs, self.nj)
+        bad = ~torch.isfinite(a).all(dim=1)
         if bad.any():
             if self.config.invalid_action == "raise":
-                raise ValueError(f"actions of envs {np.nonzero(bad)[0].tolist()} contain NaN or inf")
-            a = np.where(np.isfinite(a), a, 0.0)
-        return np.clip(a, -1.0, 1.0), bad
+                raise ValueError(f"actions of envs {torch.nonzero(bad).flatten().tolist()} contain NaN or inf")
+            a = torch.where(torch.isfinite(a), a, torch.zeros_like(a))
+        return a.clamp(-1.0, 1.0), bad
 
     def step(self, actions):
-        a, invalid = self._check_actions(actions)
+        a, invalid = self._check_actions(torch.as_tensor(np.asarray(actions, dtype=np.float64)))
+        a = a.numpy()
         if self.position_mode:
             self.targets = np.clip(self.targets + self.config.action_scale * a, self.lower, self.upper)
-            self.sim.set_control(target=self.targets)
+            self.control.target[:] = torch.from_numpy(self.targets)
         else:
-            self.sim.set_control(tau=a * self.max_torque)
-        k = self.config.control_skip
-        self.sim.steps(0, k)
-        self.sim.copy_slot(k, 0)
-        self.water.copy_last_to_first()
-        blown = self.sim.blown_up(0, self.config.blowup_velocity)
-        obs, parts = self._observe()
-        reward, terms = self._reward(parts, a)
-        self.elapsed += 1
-        truncated = self.elapsed >= self.config.episode_length
-        terminated = blown.copy()
-        reward = np.where(blown, 0.0, reward)
+            self.control.tau[:] = torch.from_numpy(a * self.max_torque)
+        step(self.sim, self.state, self.control, self._next, self.config.control_skip)
+        self.state, self._next = self._next, self.state
+        obs, reward, terminated, truncated, info = self._finish_step(self.state, torch.from_numpy(self.targets),
+                                                                     torch.from_numpy(a), invalid)
+        obs, reward, terminated, truncated = obs.numpy(), reward.numpy(), terminated.numpy(), truncated.numpy()
+        info = {k: v.numpy() for k, v in info.items()}
         self.episode_return += reward
-        info = {f"reward_{name}": np.where(blown, 0.0, value) for name, value in terms.items()}
-        info["head_above_water"] = parts["head_rel"] > 0
-        info["head_height"] = parts["head_rel"]
-        info["forward_velocity"] = parts["vel"][:, 0]
-        info["blown_up"] = blown
-        info["invalid_action"] = invalid
         done = terminated | truncated
         if done.any():
             info["final_obs"] = obs.astype(np.float32).copy()
@@ -289,23 +313,41 @@ class SwimVectorEnv(VectorEnv):
         self._last_obs = obs
         return obs.astype(np.float32), reward, terminated, truncated, info
 
+    def _finish_step(self, state: State, targets: torch.Tensor, actions: torch.Tensor, invalid: torch.Tensor):
+        """The part of a control step shared by ``step`` and ``diff_step``, after the simulation: observation,
+        reward and its terms, blow-up check, termination, truncation and info (torch tensors; obs and reward
+        differentiable where the state is). Advances ``elapsed``. A blown-up env gets zeros for its observation,
+        reward, reward terms and task metrics."""
+        obs, parts = self.observe(state, targets)
+        reward, terms = self.reward_torch(parts, targets, actions)
+        blown = state.blown_up(self.config.blowup_velocity)
+        self.elapsed += 1
+        truncated = torch.from_numpy(self.elapsed >= self.config.episode_length)
+
+        def clean(x):
+            """x with the rows of blown-up envs zeroed."""
+            return torch.where(blown.view(-1, *([1] * (x.dim() - 1))), torch.zeros_like(x), x)
+        info = {f"reward_{name}": clean(value).detach() for name, value in terms.items()}
+        head = clean(parts["head_rel"]).detach()
+        info["head_above_water"] = head > 0
+        info["head_height"] = head
+        info["forward_velocity"] = clean(parts["vel"][:, 0]).detach()
+        info["blown_up"] = blown
+        info["invalid_action"] = invalid
+        return clean(obs), clean(reward), blown.clone(), truncated, info
+
     # ------------------------------------------------------------------ observation and reward
     def _observe(self):
-        """Observation (N, obs_dim) float64 and the named quantities the reward uses (numpy)."""
-        self.sim.kinematics(0)
-        pw, Rw = self.sim.body_poses()
-        eta = torch.from_numpy(self.water.eta_numpy(0)) if self.water.has_grid else None
-        obs, parts = self.observe_torch(torch.from_numpy(self.sim.get_q(0)), torch.from_numpy(self.sim.get_qd(0)),
-                                        torch.from_numpy(pw), torch.from_numpy(Rw), eta,
-                                        torch.from_numpy(self.targets))
+        """Observation (N, obs_dim) and the named task quantities (numpy) of the current state."""
+        obs, parts = self.observe(self.state, torch.from_numpy(self.targets))
         return obs.numpy(), {k: v.numpy() for k, v in parts.items()}
 
-    def observe_torch(self, q, qd, pw, Rw, eta, targets):
-        """Observation (N, obs_dim) and task quantities from state tensors (differentiable in torch).
-
-        q (N, nq), qd (N, nv), pw (N, nb, 3), Rw (N, nb, 3, 3), eta (N, R, R) or None, targets (N, nj)."""
+    def observe(self, state: State, targets: torch.Tensor):
+        """Observation (N, obs_dim) in ``obs_layout`` order and the named task quantities of ``state`` (torch;
+        differentiable where ``state`` is). targets (N, nj): the PD targets [rad]."""
         m = self.model.spec
-        dtype = q.dtype
+        pw, Rw, dtype = state.body_pos, state.body_rot, state.q.dtype
+        eta = state.water_eta
         gb = torch.as_tensor(m.geom_body)
         centres = pw[:, gb] + torch.einsum("nbij,bj->nbi", Rw[:, gb], torch.as_tensor(m.geom_pos, dtype=dtype))
         rot = torch.einsum("nbij,bjk->nbik", Rw[:, gb], torch.as_tensor(m.geom_rot, dtype=dtype))
@@ -314,12 +356,16 @@ class SwimVectorEnv(VectorEnv):
         low, high = centres[..., 2] - reach, centres[..., 2] + reach
         geom_frac = ((geom_surface - low) / (high - low)).clamp(0.0, 1.0)
         surface = self.surface_torch(eta, pw[:, :, 0], pw[:, :, 1])
-        parts = task_quantities(q, qd, pw, Rw, surface, self.effector_bodies)
-        pieces = [parts["q"], parts["qd"] / 10.0, parts["torso_rel"][:, None], parts["axes"],
-                  parts["vel"] / 2.0, parts["omega"] / 5.0, 2.0 * parts["head_rel"][:, None], parts["effectors"]]
-        if self.position_mode:
-            pieces.append(targets.to(dtype))
-        pieces.append(geom_frac)
+        parts = task_quantities(state, surface, self.effector_bodies)
+        entries = {"joint_angles": parts["q"], "joint_velocities": parts["qd"], "torso_height": parts["torso_rel"][:, None],
+                   "torso_axes": parts["axes"], "torso_velocity": parts["vel"], "torso_angular_velocity": parts["omega"],
+                   "head_height": parts["head_rel"][:, None], "effector_positions": parts["effectors"],
+                   "pd_targets": targets.to(dtype), "submerged_fractions": geom_frac}
+        pieces = []
+        for name, columns in self.obs_layout.items():
+            x = entries[name] if OBS_SCALES[name] == 1.0 else entries[name] / OBS_SCALES[name]
+            assert x.shape[1] == columns.stop - columns.start, name
+            pieces.append(x)
         return torch.cat(pieces, dim=1), parts
 
     def surface_torch(self, eta, x, y):
@@ -357,23 +403,18 @@ class SwimVectorEnv(VectorEnv):
             from ..kernels.autodiff import DiffStepper
             sim = self.sim
             self._diff_sim = pool.acquire(self.model_spec, sim.model.params, self.num_envs, sim.T,
-                                          sim.fluid.config if sim.fluid is not None else None,
+                                          sim.water.config if sim.water is not None else None,
                                           requires_grad=True, owner=self)
             self._diff_lease = self._diff_sim._lease
             self._stepper = DiffStepper(self._diff_sim)
             self._dparams = (torch.tensor(1.0, dtype=self._stepper.dtype),
                              torch.as_tensor(self.max_torque, dtype=self._stepper.dtype), self._stepper.default_drag())
 
-    def _start_state_torch(self, envs):
-        """Fresh start states (reset noise) of the listed envs as torch tensors, plus their observation."""
+    def _start_states(self, envs):
+        """Reset the listed envs (reset noise); a copy of the batch's state and its observation (torch)."""
         self._reset_envs(envs)
-        q, qd = torch.from_numpy(self.sim.get_q(0)), torch.from_numpy(self.sim.get_qd(0))
-        state = [q, qd]
-        if self.water.has_grid:
-            w = self.water
-            state += [torch.from_numpy(f.to_numpy()[0]) for f in (w.eta, w.u, w.v, w.disp_in)]
-        obs, _ = self._observe()
-        return state, torch.from_numpy(obs)
+        obs, _ = self.observe(self.state, torch.from_numpy(self.targets))
+        return self.state.clone(), obs
 
     def diff_reset(self, seed: int | None = None, options: dict | None = None) -> torch.Tensor:
         """Start a differentiable rollout: all envs at the start pose (``options`` as in ``reset``); returns obs
@@ -381,15 +422,14 @@ class SwimVectorEnv(VectorEnv):
         self._diff_setup()
         if seed is not None:
             self._rng = np.random.default_rng(seed)
-        state, obs = self._start_state_torch(np.arange(self.num_envs))
+        self._dstate, obs = self._start_states(np.arange(self.num_envs))
         self._stagger(options)
-        self._dstate = state
         self._dtargets = torch.zeros(self.num_envs, self.nj, dtype=self._stepper.dtype)
         return obs.float()
 
     def detach(self) -> None:
         """Cut the gradient tape at the current differentiable state (truncation between windows)."""
-        self._dstate = [x.detach() for x in self._dstate]
+        self._dstate = self._dstate.detach()
         self._dtargets = self._dtargets.detach()
 
     def diff_step(self, actions: torch.Tensor, dtype: torch.dtype = torch.float32):
@@ -398,46 +438,32 @@ class SwimVectorEnv(VectorEnv):
         obs (N, obs_dim) and reward (N,) carry autograd graphs back to the actions and earlier states; they are
         returned as ``dtype`` (float32 for policies; torch.float64 keeps a float64 simulation's precision).
         Finished envs are reset (their graph is cut) and ``info["final_obs"]`` holds their last observation.
+        Observation, reward, termination and info come from the same ``_finish_step`` as ``step``'s.
         """
         if getattr(self, "_dstate", None) is None:
             raise RuntimeError("call diff_reset() before diff_step()")
-        dtype = self._stepper.dtype
-        a = actions.to(dtype).reshape(self.num_envs, self.nj)
-        if not torch.isfinite(a).all():
-            raise ValueError("actions contain NaN or inf")
-        a = a.clamp(-1.0, 1.0)
-        lower, upper = torch.as_tensor(self.lower, dtype=dtype), torch.as_tensor(self.upper, dtype=dtype)
+        sdtype = self._stepper.dtype
+        a, invalid = self._check_actions(actions.to(sdtype))
+        lower, upper = torch.as_tensor(self.lower, dtype=sdtype), torch.as_tensor(self.upper, dtype=sdtype)
         if self.position_mode:
             targets = torch.minimum(torch.maximum(self._dtargets + self.config.action_scale * a, lower), upper)
             tau = torch.zeros_like(a)
         else:
             targets = torch.zeros_like(a)
-            tau = a * torch.as_tensor(self.max_torque, dtype=dtype)
+            tau = a * torch.as_tensor(self.max_torque, dtype=sdtype)
         from ..kernels.autodiff import control_step
-        state, pw, Rw = control_step(self._stepper, self._dstate, tau, targets, *self._dparams)
-        eta = state[2] if self.water.has_grid else None
-        obs, parts = self.observe_torch(state[0], state[1], pw, Rw, eta, targets)
-        reward, terms = self.reward_torch(parts, targets, a)
-        self.elapsed += 1
-        blown = ~torch.isfinite(state[1]).all(dim=1) | (state[1].abs() > self.config.blowup_velocity).any(dim=1)
-        truncated = torch.from_numpy(self.elapsed >= self.config.episode_length)
-        terminated = blown
-        reward = torch.where(blown, torch.zeros_like(reward), reward)
-        info = {f"reward_{k}": v.detach() for k, v in terms.items()}
-        info["head_above_water"] = (parts["head_rel"] > 0).detach()
-        info["head_height"] = parts["head_rel"].detach()
-        info["forward_velocity"] = parts["vel"][:, 0].detach()
+        control = Control(tau=tau, target=targets, body_force=self.control.body_force,
+                          body_torque=self.control.body_torque)
+        state = control_step(self._stepper, self._dstate, control, *self._dparams)
+        obs, reward, terminated, truncated, info = self._finish_step(state, targets, a, invalid)
+        self._dstate, self._dtargets = state, targets
         done = terminated | truncated
-        self._dstate, self._dtargets = list(state), targets
         if done.any():
             info["final_obs"] = obs
-            envs = np.nonzero(done.numpy())[0]
-            fresh, fresh_obs = self._start_state_torch(envs)
-            mask = done
-            self._dstate = [torch.where(mask.view(-1, *([1] * (x.dim() - 1))), f.to(x.dtype), x)
-                            for x, f in zip(self._dstate, fresh)]
-            self._dtargets = torch.where(mask[:, None], torch.zeros_like(targets), targets)
-            obs = torch.where(mask[:, None], fresh_obs.to(obs.dtype), obs)
+            fresh, fresh_obs = self._start_states(np.nonzero(done.numpy())[0])
+            self._dstate = state.where(done, fresh)
+            self._dtargets = torch.where(done[:, None], torch.zeros_like(targets), targets)
+            obs = torch.where(done[:, None], fresh_obs.to(obs.dtype), obs)
         return obs.to(dtype), reward.to(dtype), terminated, truncated, info
 
     # ------------------------------------------------------------------ rendering
@@ -449,12 +475,11 @@ class SwimVectorEnv(VectorEnv):
     def scene(self, env: int = 0):
         """The renderer's Scene of env ``env`` at the current state."""
         from ..render.renderer import Scene
-        self.sim.kinematics(0)
-        pw, Rw = self.sim.body_poses()
+        pw, Rw = self.state.body_pos[env].numpy(), self.state.body_rot[env].numpy()
         m = self.model.spec
-        centres = pw[env, m.geom_body] + np.einsum("bij,bj->bi", Rw[env, m.geom_body], m.geom_pos)
-        rot = np.einsum("bij,bjk->bik", Rw[env, m.geom_body], m.geom_rot)
-        eta = self.water.eta_numpy(0)[env] if self.water.has_grid else None
+        centres = pw[m.geom_body] + np.einsum("bij,bj->bi", Rw[m.geom_body], m.geom_pos)
+        rot = np.einsum("bij,bjk->bik", Rw[m.geom_body], m.geom_rot)
+        eta = self.state.water_eta[env].numpy() if self.state.water_eta is not None else None
         return Scene(centers=centres, rotations=rot, half_extents=m.geom_half.copy(), eta=eta,
                      water_level=self.water.config.depth)
 
@@ -464,7 +489,7 @@ class SwimVectorEnv(VectorEnv):
         if self._renderer is None or (self._renderer.width, self._renderer.height) != (width, height):
             self._renderer = Renderer(width, height)
         scene = self.scene(env)
-        torso = self.sim.get_q(0)[env, :3]
+        torso = self.state.q[env, :3].numpy()
         return self._renderer.render(scene, Camera.follow(torso, mode=camera_mode))
 
     def close(self, **kwargs):
@@ -476,11 +501,12 @@ class SwimVectorEnv(VectorEnv):
 
 
 def bilinear(grid: torch.Tensor, x: torch.Tensor, y: torch.Tensor, extent: float) -> torch.Tensor:
-    """Sample per-env cell-centred grids (N, R, R) at points x, y (N, k) [m]; clamped at the walls."""
+    """Sample per-env cell-centred grids (N, R, R) at points x, y (N, k) [m]; clamped at the walls (a NaN
+    point samples a corner cell)."""
     n, res = grid.shape[0], grid.shape[1]
     dx = extent / res
-    fx = ((x + extent / 2) / dx - 0.5).clamp(0, res - 1 - 1e-9)
-    fy = ((y + extent / 2) / dx - 0.5).clamp(0, res - 1 - 1e-9)
+    fx = torch.nan_to_num((x + extent / 2) / dx - 0.5, nan=0.0).clamp(0, res - 1 - 1e-9)   # NaN: a blown-up env
+    fy = torch.nan_to_num((y + extent / 2) / dx - 0.5, nan=0.0).clamp(0, res - 1 - 1e-9)
     i, j = fx.detach().floor().long(), fy.detach().floor().long()
     i1, j1 = (i + 1).clamp(max=res - 1), (j + 1).clamp(max=res - 1)
     ax, ay = fx - i, fy - j
@@ -489,10 +515,11 @@ def bilinear(grid: torch.Tensor, x: torch.Tensor, y: torch.Tensor, extent: float
             + ax * ay * grid[e, i1, j1])
 
 
-def task_quantities(q, qd, pw, Rw, surface, effector_bodies):
-    """Named task quantities (torch, differentiable) from q (N, nq), qd (N, nv), body poses (N, nb, 3/3x3)
-    and the surface height under each body origin (N, nb)."""
-    R0 = Rw[:, 0]
+def task_quantities(state: State, surface, effector_bodies):
+    """Named task quantities (torch, differentiable) of ``state`` and the surface height under each body origin
+    (N, nb)."""
+    q, qd, pw = state.q, state.qd, state.body_pos
+    R0 = state.body_rot[:, 0]
     head = pw[:, 0] + R0 @ torch.tensor(HEAD_OFFSET, dtype=q.dtype)
     head_surface = surface[:, 0]        # sampled under the torso origin: the head is right above it
     rel = torch.einsum("nji,nkj->nki", R0, pw[:, effector_bodies] - pw[:, :1])

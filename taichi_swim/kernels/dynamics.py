@@ -1,7 +1,7 @@
 """The batched simulator: state, control, per-body stages, fast and differentiable stepping.
 
 Per simulation step t -> t+1 the stages are
-  kinematics (root to leaves) -> forces (floor contact, self-collision, fluid) -> ABA init ->
+  kinematics (root to leaves) -> forces (floor contact, self-collision, water) -> ABA init ->
   ABA articulated inertias (leaves to root) -> accelerations (root to leaves) -> integration -> water.
 """
 
@@ -23,7 +23,7 @@ CONTACT_CUTOFF_WIDTHS = 30.0
 # Tree levels per launch of the articulated-inertia pass's kernel: its adjoint's compile time grows steeply with
 # the copies of the per-body code (all 9 levels of the humanoid in one kernel: > 10 min), 3 compile in ~1 min.
 ABA_LEVELS_PER_LAUNCH = 3
-# The differentiable path's body-stage loops (the root, one tree level, the ABA init, the contacts, the fluid
+# The differentiable path's body-stage loops (the root, one tree level, the ABA init, the contacts, the water
 # wrenches, the integration) run on the calling thread on the CPU up to this many envs: a parallel loop costs a
 # thread-pool hand-off (tens of µs, more on a loaded machine) and its adjoint accumulates into the gradients
 # with atomic compare-and-swap loops (contended for the shared parameters' gradients), which Taichi demotes to
@@ -43,12 +43,12 @@ def box_corner_sign(k):
 class Simulator:
     """N environments of one model. ``time_len`` slots of state; step t reads slot t and writes slot t+1.
 
-    fluid: optional object with the water coupling interface (see ``taichi_swim.kernels.water``):
+    water: optional object with the water coupling interface (see ``taichi_swim.kernels.water``):
     ``box_wrench(t, e, center, rot, half, v_origin, omega, origin) -> (force, torque)`` (world),
     ``refresh_every`` (int), and for a grid: ``clear_sources_env``, ``step_env`` and the differentiable kernels.
     """
 
-    def __init__(self, model: Model, num_envs: int, time_len: int = 11, fluid=None, requires_grad: bool = False,
+    def __init__(self, model: Model, num_envs: int, time_len: int = 11, water=None, requires_grad: bool = False,
                  serial_levels: bool | None = None):
         if model.generation != runtime.generation():
             raise RuntimeError("the Model was built before Taichi was re-initialised; build it again")
@@ -57,7 +57,7 @@ class Simulator:
         if time_len < 2:
             raise ValueError("time_len must be at least 2")
         self.model, self.N, self.T = model, int(num_envs), int(time_len)
-        self.fluid = fluid
+        self.water = water
         self.requires_grad = requires_grad
         self.serial = runtime.serial_loops()    # fast-path loops on the calling thread (see runtime.serial_loops)
         if serial_levels is None:   # differentiable-path loops on the calling thread (see SERIAL_LEVEL_MAX_ENVS)
@@ -70,8 +70,8 @@ class Simulator:
         self.qd = ti.field(real, (T, N, model.nv), needs_grad=g)
         self.tau = ti.field(real, (N, max(nj, 1)), needs_grad=g)
         self.target = ti.field(real, (N, max(nj, 1)), needs_grad=g)
-        self.fluid_f = ti.Vector.field(3, real, (T, N, nb), needs_grad=g)
-        self.fluid_t = ti.Vector.field(3, real, (T, N, nb), needs_grad=g)
+        self.water_f = ti.Vector.field(3, real, (T, N, nb), needs_grad=g)
+        self.water_t = ti.Vector.field(3, real, (T, N, nb), needs_grad=g)
         vec = lambda: ti.Vector.field(3, real, (N, nb), needs_grad=g)
         mat = lambda: ti.Matrix.field(3, 3, real, (N, nb), needs_grad=g)
         sca = lambda: ti.field(real, (N, nb), needs_grad=g)
@@ -83,18 +83,17 @@ class Simulator:
         self.tauj, self.arm = sca(), sca()          # joint torque and implicit joint inertia from _joint_torque
         self.aw, self.av = vec(), vec()
         self.ext_f, self.ext_t = vec(), vec()      # world force and torque about the body origin (contacts)
-        self.fl_f, self.fl_t = vec(), vec()        # fluid accumulators of the current refresh
+        self.water_acc_f, self.water_acc_t = vec(), vec()        # water accumulators of the current refresh
         # user external wrench (world, about the body origin); an input without gradient
         self.user_f, self.user_t = (ti.Vector.field(3, real, (N, nb)) for _ in range(2))
         self.qdd = ti.field(real, (N, model.nv), needs_grad=g)
         self.corner_near = ti.field(ti.i32, (N, max(model.ng, 1) * 8))   # contact flags of the current step
         self.pair_touch = ti.field(ti.i32, (N, max(model.num_pairs, 1)))
         self.sphere_c = ti.Vector.field(3, real, (N, max(model.num_spheres, 1)))   # world sphere centres
-        self.bad = ti.field(ti.i32, N)
         self.diag = ti.field(real, (N, 12))   # kinetic, potential, momentum (3), angular momentum (3), COM (3), mass
-        self.refresh_every = 1 if fluid is None else int(fluid.refresh_every)
-        self.has_fluid = fluid is not None
-        self.has_grid = fluid is not None and bool(fluid.has_grid)
+        self.refresh_every = 1 if water is None else int(water.refresh_every)
+        self.has_water = water is not None
+        self.has_grid = water is not None and bool(water.has_grid)
         self.reset_all()
 
     # ------------------------------------------------------------------ per-body stages (funcs)
@@ -124,8 +123,8 @@ class Simulator:
     def _zero_body_forces(self, e, b):
         self.ext_f[e, b] = ti.Vector.zero(float, 3)
         self.ext_t[e, b] = ti.Vector.zero(float, 3)
-        self.fl_f[e, b] = ti.Vector.zero(float, 3)
-        self.fl_t[e, b] = ti.Vector.zero(float, 3)
+        self.water_acc_f[e, b] = ti.Vector.zero(float, 3)
+        self.water_acc_t[e, b] = ti.Vector.zero(float, 3)
 
     # Branch-free formulations below: Taichi 1.7 can return stale values for locals re-assigned inside
     # branches (taichi-dev/taichi#8744), and its reverse mode is only reliable without them.
@@ -256,39 +255,39 @@ class Simulator:
                                                 < rr * rr, ti.i32)
 
     @ti.func
-    def _fluid_geom(self, t, e, g):
+    def _water_geom(self, t, e, g):
         m = self.model
         b = m.geom_body[g]
         R = mm(self.Rw[e, b], m.geom_rot[g])
         c = self.pw[e, b] + mv(self.Rw[e, b], m.geom_pos[g])
         Rb = self.Rw[e, b]
-        f, tq = self.fluid.box_wrench(t, e, c, R, m.geom_half[g], mv(Rb, self.v[e, b]), mv(Rb, self.w[e, b]),
+        f, tq = self.water.box_wrench(t, e, c, R, m.geom_half[g], mv(Rb, self.v[e, b]), mv(Rb, self.w[e, b]),
                                       self.pw[e, b])
-        self.fl_f[e, b] += f
-        self.fl_t[e, b] += tq
+        self.water_acc_f[e, b] += f
+        self.water_acc_t[e, b] += tq
 
     @ti.func
-    def _fluid_geom_no_deposit(self, t, e, g):
-        """``_fluid_geom`` without the water source deposits (same wrench)."""
+    def _water_geom_no_deposit(self, t, e, g):
+        """``_water_geom`` without the water source deposits (same wrench)."""
         m = self.model
         b = m.geom_body[g]
         R = mm(self.Rw[e, b], m.geom_rot[g])
         c = self.pw[e, b] + mv(self.Rw[e, b], m.geom_pos[g])
         Rb = self.Rw[e, b]
-        f, tq = self.fluid.box_wrench_no_deposit(t, e, c, R, m.geom_half[g], mv(Rb, self.v[e, b]),
+        f, tq = self.water.box_wrench_no_deposit(t, e, c, R, m.geom_half[g], mv(Rb, self.v[e, b]),
                                                  mv(Rb, self.w[e, b]), self.pw[e, b])
-        self.fl_f[e, b] += f
-        self.fl_t[e, b] += tq
+        self.water_acc_f[e, b] += f
+        self.water_acc_t[e, b] += tq
 
     @ti.func
-    def _fluid_commit(self, t, e, b):
-        """Fluid wrench of slot t: freshly computed on refresh steps, held from slot t-1 otherwise."""
+    def _water_commit(self, t, e, b):
+        """Water wrench of slot t: freshly computed on refresh steps, held from slot t-1 otherwise."""
         if t % self.refresh_every == 0:
-            self.fluid_f[t, e, b] = self.fl_f[e, b]
-            self.fluid_t[t, e, b] = self.fl_t[e, b]
+            self.water_f[t, e, b] = self.water_acc_f[e, b]
+            self.water_t[t, e, b] = self.water_acc_t[e, b]
         else:
-            self.fluid_f[t, e, b] = self.fluid_f[t - 1, e, b]
-            self.fluid_t[t, e, b] = self.fluid_t[t - 1, e, b]
+            self.water_f[t, e, b] = self.water_f[t - 1, e, b]
+            self.water_t[t, e, b] = self.water_t[t - 1, e, b]
 
     @ti.func
     def _joint_torque(self, t, e, b):
@@ -298,7 +297,7 @@ class Simulator:
         j = b - 1
         angle = self.q[t, e, m.q_off + j]
         rate = self.qd[t, e, m.v_off + j]
-        tmax = m.max_torque[b] * m.torque_scale[b]
+        tmax = m.max_torque[b]
         predicted = angle + dt * rate
         tau = 0.0
         arm = m.damping[b] * dt
@@ -343,8 +342,8 @@ class Simulator:
         pn, pf = cross_force(w, v, hn, hf)
         R = self.Rw[e, b]
         com_w = mv(R, m.com[b])
-        fw = mass * m.gravity[None] + self.ext_f[e, b] + self.fluid_f[t, e, b] + self.user_f[e, b]
-        tw = com_w.cross(mass * m.gravity[None]) + self.ext_t[e, b] + self.fluid_t[t, e, b] + self.user_t[e, b]
+        fw = mass * m.gravity[None] + self.ext_f[e, b] + self.water_f[t, e, b] + self.user_f[e, b]
+        tw = com_w.cross(mass * m.gravity[None]) + self.ext_t[e, b] + self.water_t[t, e, b] + self.user_t[e, b]
         self.pn[e, b] = pn - mtv(R, tw)
         self.pf[e, b] = pf - mtv(R, fw)
         if b > 0:
@@ -474,12 +473,12 @@ class Simulator:
         ti.loop_config(serialize=self.serial)
         for e in range(self.N):
             self._kinematics_contacts_env(t, e)
-            if ti.static(self.has_fluid):
+            if ti.static(self.has_water):
                 if t % self.refresh_every == 0:
                     if ti.static(self.has_grid):
-                        self.fluid.clear_sources_env(t, e)
+                        self.water.clear_sources_env(t, e)
                     for g in range(m.ng):
-                        self._fluid_geom(t, e, g)
+                        self._water_geom(t, e, g)
 
     @ti.kernel
     def _fast_articulated_inertia(self, t: ti.i32):
@@ -487,7 +486,7 @@ class Simulator:
         ti.loop_config(serialize=self.serial)
         for e in range(self.N):
             for b in range(m.nb):
-                self._fluid_commit(t, e, b)
+                self._water_commit(t, e, b)
                 self._aba_init(t, e, b)
             for i in range(m.nb - 1):
                 self._aba_body(e, m.nb - 1 - i)
@@ -511,7 +510,7 @@ class Simulator:
         for e in range(self.N):
             self._accelerations_integrate_env(t, e)
             if ti.static(self.has_grid):
-                self.fluid.step_env(t, e, m.params.dt)
+                self.water.step_env(t, e, m.params.dt)
 
     @ti.kernel
     def _recompute_kinematics_forces(self, t: ti.i32):
@@ -522,10 +521,10 @@ class Simulator:
         for e in range(self.N):
             self._zero_intermediate_grads_env(e)
             self._kinematics_contacts_env(t, e)
-            if ti.static(self.has_fluid):
+            if ti.static(self.has_water):
                 if t % self.refresh_every == 0:
                     for g in range(m.ng):
-                        self._fluid_geom_no_deposit(t, e, g)
+                        self._water_geom_no_deposit(t, e, g)
 
     @ti.kernel
     def _recompute_accelerations(self, t: ti.i32):
@@ -549,9 +548,9 @@ class Simulator:
         if not self.has_grid:
             return
         self._fast_kinematics(0)
-        self.fluid.clear_sources(0)
-        self.k_fluid(0)
-        self.fluid.settle(env_mask)
+        self.water.clear_sources(0)
+        self.k_water(0)
+        self.water.settle(env_mask)
 
     def kinematics(self, t: int) -> None:
         """Body poses and velocities of slot t into ``pw``, ``Rw``, ``w``, ``v`` (one launch)."""
@@ -609,16 +608,16 @@ class Simulator:
                         self._self_collision_pair(e, c - corners)
 
     @ti.kernel
-    def k_fluid(self, t: ti.i32):
+    def k_water(self, t: ti.i32):
         ti.loop_config(serialize=self.serial_levels)
         for e, g in ti.ndrange(self.N, self.model.ng):
-            self._fluid_geom(t, e, g)
+            self._water_geom(t, e, g)
 
     @ti.kernel
     def k_aba_init(self, t: ti.i32):
         ti.loop_config(serialize=self.serial_levels)
         for e, b in ti.ndrange(self.N, self.model.nb):
-            self._fluid_commit(t, e, b)
+            self._water_commit(t, e, b)
             self._aba_init(t, e, b)
 
     @ti.kernel
@@ -658,17 +657,17 @@ class Simulator:
             if not adjoint:
                 launches.append((self.k_mark_contacts, ()))
             launches.append((self.k_contacts, ()))
-        if self.fluid is not None and t % self.refresh_every == 0:
-            if self.fluid.has_grid:
-                launches.append((self.fluid.clear_sources, (t,)))
-            launches.append((self.k_fluid, (t,)))
+        if self.water is not None and t % self.refresh_every == 0:
+            if self.water.has_grid:
+                launches.append((self.water.clear_sources, (t,)))
+            launches.append((self.k_water, (t,)))
         launches.append((self.k_aba_init, (t,)))
         for d in range(m.num_levels - 1, 0, -ABA_LEVELS_PER_LAUNCH):
             counts = [len(m.levels[d - k]) if d - k > 0 else 0 for k in range(ABA_LEVELS_PER_LAUNCH)]
             launches.append((self.k_aba_levels, (d, counts)))
         launches.append((self.k_accelerations_integrate, (t,)))
-        if self.fluid is not None and self.fluid.has_grid:
-            launches.extend(self.fluid.step_launches(t, m.params.dt))
+        if self.water is not None and self.water.has_grid:
+            launches.extend(self.water.step_launches(t, m.params.dt))
         return launches
 
     def step_diff(self, t: int) -> None:
@@ -696,7 +695,7 @@ class Simulator:
 
     def _intermediate_vector_fields(self):
         return [self.r, self.pw, self.w, self.v, self.cw, self.cv, self.pn, self.pf, self.Uw, self.Uv, self.aw,
-                self.av, self.ext_f, self.ext_t, self.fl_f, self.fl_t]
+                self.av, self.ext_f, self.ext_t, self.water_acc_f, self.water_acc_t]
 
     def _intermediate_matrix_fields(self):
         return [self.E, self.Rw, self.IA, self.IB, self.IC]
@@ -706,7 +705,7 @@ class Simulator:
         every intermediate as the differentiable launches do), then run the adjoints of those launches.
 
         Gradients w.r.t. slot t+1 (``q.grad[t+1]`` ...) must be set, and with a water grid those of the sources
-        of slot t zeroed (``fluid.zero_intermediate_grads``); they are propagated into slot t, the control
+        of slot t zeroed (``water.zero_intermediate_grads``); they are propagated into slot t, the control
         fields and the model parameters (accumulated). Reads the water state of slot t only.
         """
         self._recompute_kinematics_forces(t)
@@ -758,7 +757,7 @@ class Simulator:
         self.set_state(0, np.tile(q0, (self.N, 1)), np.zeros((self.N, self.model.nv)))
         self.tau.fill(0)
         self.target.fill(0)
-        for f in (self.user_f, self.user_t, self.fluid_f, self.fluid_t):
+        for f in (self.user_f, self.user_t, self.water_f, self.water_t):
             f.fill(0)
 
     def default_q(self) -> np.ndarray:
@@ -813,7 +812,7 @@ class Simulator:
 
     @ti.kernel
     def copy_slot(self, src: ti.i32, dst: ti.i32):
-        """Copy state (and held fluid wrench) from slot src to slot dst."""
+        """Copy state (and held water wrench) from slot src to slot dst."""
         ti.loop_config(serialize=self.serial)
         for e, k in ti.ndrange(self.N, self.model.nq):
             self.q[dst, e, k] = self.q[src, e, k]
@@ -822,26 +821,5 @@ class Simulator:
             self.qd[dst, e, k] = self.qd[src, e, k]
         ti.loop_config(serialize=self.serial)
         for e, b in ti.ndrange(self.N, self.model.nb):
-            self.fluid_f[dst, e, b] = self.fluid_f[src, e, b]
-            self.fluid_t[dst, e, b] = self.fluid_t[src, e, b]
-
-    @ti.kernel
-    def _check(self, t: ti.i32, qd_limit: ti.f64):
-        ti.loop_config(serialize=self.serial)
-        for e in range(self.N):
-            self.bad[e] = 0
-        ti.loop_config(serialize=self.serial)
-        for e, k in ti.ndrange(self.N, self.model.nq):
-            x = self.q[t, e, k]
-            if not (ti.abs(x) < 1e3):      # false for NaN and inf
-                self.bad[e] = 1
-        ti.loop_config(serialize=self.serial)
-        for e, k in ti.ndrange(self.N, self.model.nv):
-            x = self.qd[t, e, k]
-            if not (ti.abs(x) < qd_limit):
-                self.bad[e] = 1
-
-    def blown_up(self, t: int, qd_limit: float = 200.0) -> np.ndarray:
-        """(N,) bool: envs whose slot-t state is non-finite, absurdly far, or faster than ``qd_limit``."""
-        self._check(t, qd_limit)
-        return self.bad.to_numpy().astype(bool)
+            self.water_f[dst, e, b] = self.water_f[src, e, b]
+            self.water_t[dst, e, b] = self.water_t[src, e, b]

@@ -35,15 +35,15 @@ def acquire(spec, params: SimParams, num_envs: int, time_len: int, water: WaterC
         sim = free.pop()
         sim.model.reload_inertia(spec)
         sim.model.mass_scale[None] = 1.0
-        if sim.fluid is not None:
-            sim.fluid.reset()
-            sim.fluid.reset_drag()
+        if sim.water is not None:
+            sim.water.reset()
+            sim.water.reset_drag()
         sim.reset_all()
     else:
         runtime.ensure_init()
         model = Model(spec, dataclasses.replace(params), requires_grad=requires_grad)
-        fluid = None if water is None else WaterGrid(water, num_envs, time_len, requires_grad=requires_grad)
-        sim = Simulator(model, num_envs, time_len=time_len, fluid=fluid, requires_grad=requires_grad)
+        grid = None if water is None else WaterGrid(water, num_envs, time_len, requires_grad=requires_grad)
+        sim = Simulator(model, num_envs, time_len=time_len, water=grid, requires_grad=requires_grad)
     sim._pool_key = key
     sim._lease = object()
     if owner is not None:

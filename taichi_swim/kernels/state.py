@@ -1,6 +1,7 @@
 """A batched ``State`` and ``Control`` in memory the user owns, and ``step`` from one state to the next.
 
-Both hold torch tensors (on the CPU for the CPU backend, on CUDA for CUDA) of the simulator's precision, leading
+``State`` is the one state type of the project: the fast path (``step``), the differentiable path
+(``taichi_swim.kernels.autodiff.control_step``) and the envs all pass it around. Both hold torch tensors (on the CPU for the CPU backend, on CUDA for CUDA) of the simulator's precision, leading
 env dimension N. Taichi kernels read and write that memory in place, so ``state.q`` is the simulated data
 itself and ``state.numpy()`` gives numpy views of it (no copy on the CPU)::
 
@@ -10,11 +11,13 @@ itself and ``state.numpy()`` gives numpy views of it (no copy on the CPU)::
     step(sim, state, control, nxt, steps=10)  # nxt = state after 10 simulation steps (fast path)
     state, nxt = nxt, state
 
-The simulator's time-slot fields are its scratch space for the steps in between: ``step`` loads the state into
-slot 0 and the control into the control fields (one launch), runs the fast kernels (three launches per
-simulation step) and writes slot ``steps`` with its body poses into the output (one launch). A water grid's
-surface stays in ``sim.fluid`` and advances with the steps. For gradients through steps use
-``taichi_swim.kernels.autodiff`` (torch tensors in, torch tensors out, with autograd).
+The simulator's time-slot fields are its internal scratch space for the steps in between: ``step`` loads the
+state into slot 0 and the control into the control fields (``load``: one launch, two with a water grid), runs
+the fast kernels (three launches per simulation step) and writes slot ``steps`` with its body poses into the
+output (``store``: one launch, two with a water grid). With a water grid the State also holds the water's
+surface, velocities and the body displacement already in the water, so a state is complete: stepping it twice
+from a copy gives the same result twice. For gradients through steps use ``taichi_swim.kernels.autodiff``
+(State in, State out, with autograd).
 
 Units: q [m, quaternion wxyz, rad], qd [m/s (world), rad/s (root body frame), rad/s]; body poses and velocities
 in the world frame, velocities of the body-frame origin; forces [N] and torques [N·m] in the world frame,
@@ -40,10 +43,20 @@ def _device() -> str:
     return "cuda" if runtime.ensure_init().arch in ("cuda", "gpu") and torch.cuda.is_available() else "cpu"
 
 
+#: State fields of the water grid, in the order the kernels take them
+WATER_FIELDS = ("water_eta", "water_u", "water_v", "water_disp_in")
+#: a generalised coordinate beyond this magnitude (m or rad, or a non-finite one) marks a blown-up env
+Q_LIMIT = 1e3
+
+
 def _state_shapes(sim: Simulator) -> dict:
     m, N = sim.model, sim.N
-    return {"q": (N, m.nq), "qd": (N, m.nv), "body_pos": (N, m.nb, 3), "body_rot": (N, m.nb, 3, 3),
-            "body_lin_vel": (N, m.nb, 3), "body_ang_vel": (N, m.nb, 3)}
+    shapes = {"q": (N, m.nq), "qd": (N, m.nv), "body_pos": (N, m.nb, 3), "body_rot": (N, m.nb, 3, 3),
+              "body_lin_vel": (N, m.nb, 3), "body_ang_vel": (N, m.nb, 3)}
+    if sim.has_grid:
+        R = sim.water.R
+        shapes.update(water_eta=(N, R, R), water_u=(N, R + 1, R), water_v=(N, R, R + 1), water_disp_in=(N, R, R))
+    return shapes
 
 
 def _control_shapes(sim: Simulator) -> dict:
@@ -55,13 +68,27 @@ def _control_shapes(sim: Simulator) -> dict:
 class _Arrays:
     """Common part of State and Control: named torch tensors, numpy views, shape and dtype checks."""
 
+    def tensors(self) -> dict:
+        """{name: tensor} of the fields that are set (a State without water grid has no water tensors)."""
+        return {f.name: getattr(self, f.name) for f in fields(self) if getattr(self, f.name) is not None}
+
     def numpy(self) -> dict:
         """Numpy views of the tensors (shared memory on the CPU: writing one changes the other)."""
-        return {f.name: getattr(self, f.name).numpy() for f in fields(self)}
+        return {name: x.numpy() for name, x in self.tensors().items()}
 
     def clone(self):
         """A deep copy in new memory."""
-        return type(self)(**{f.name: getattr(self, f.name).clone() for f in fields(self)})
+        return type(self)(**{name: x.clone() for name, x in self.tensors().items()})
+
+    def detach(self):
+        """The same tensors cut from their autograd graphs (no copy)."""
+        return type(self)(**{name: x.detach() for name, x in self.tensors().items()})
+
+    def where(self, mask: torch.Tensor, other):
+        """A new instance with ``other``'s rows where the (N,) bool ``mask`` is true, this one's elsewhere
+        (differentiable in both)."""
+        return type(self)(**{name: torch.where(mask.view(-1, *([1] * (x.dim() - 1))), getattr(other, name).to(x.dtype),
+                                               x) for name, x in self.tensors().items()})
 
     @staticmethod
     def shapes(sim: Simulator) -> dict:
@@ -75,8 +102,11 @@ class _Arrays:
 
     def check(self, sim: Simulator) -> None:
         """Raise a ValueError naming the first tensor whose type, shape, dtype, device or layout does not fit."""
-        dtype, kind = _torch_dtype(), type(self).__name__
-        for name, shape in self.shapes(sim).items():
+        dtype, kind, shapes = _torch_dtype(), type(self).__name__, self.shapes(sim)
+        extra = [name for name in self.tensors() if name not in shapes]
+        if extra:
+            raise ValueError(f"{kind}.{extra[0]} is set, but the simulator has no water grid")
+        for name, shape in shapes.items():
             x = getattr(self, name)
             if not isinstance(x, torch.Tensor):
                 raise ValueError(f"{kind}.{name} must be a torch.Tensor, got {type(x).__name__}")
@@ -106,6 +136,14 @@ class State(_Arrays):
     """(N, nb, 3) world velocity of each body-frame origin [m/s], for q and qd"""
     body_ang_vel: torch.Tensor
     """(N, nb, 3) world angular velocity of each body [rad/s], for q and qd"""
+    water_eta: torch.Tensor | None = None
+    """(N, R, R) water surface height above the rest depth per cell [m] (water grid only)"""
+    water_u: torch.Tensor | None = None
+    """(N, R+1, R) water velocity along x on the cells' x faces [m/s] (water grid only)"""
+    water_v: torch.Tensor | None = None
+    """(N, R, R+1) water velocity along y on the cells' y faces [m/s] (water grid only)"""
+    water_disp_in: torch.Tensor | None = None
+    """(N, R, R) body volume per cell area already displacing the water [m] (water grid only)"""
 
     shapes = staticmethod(_state_shapes)
 
@@ -121,8 +159,21 @@ class State(_Arrays):
 
     @classmethod
     def reference(cls, sim: Simulator) -> "State":
-        """Every env in the model's reference pose (root at ``spec.root_pos``, joints 0), at rest."""
-        return cls.from_q(sim, np.tile(sim.default_q(), (sim.N, 1)))
+        """Every env in the model's reference pose (root at ``spec.root_pos``, joints 0), at rest, in still water
+        settled around the body."""
+        state = cls.from_q(sim, np.tile(sim.default_q(), (sim.N, 1)))
+        place(sim, state)
+        return state
+
+    def blown_up(self, qd_limit: float) -> torch.Tensor:
+        """(N,) bool: envs with a non-finite entry, a coordinate beyond ``Q_LIMIT`` or a velocity beyond
+        ``qd_limit`` [m/s or rad/s], or a non-finite water state."""
+        bad = ~(self.q.abs() < Q_LIMIT).all(dim=1) | ~(self.qd.abs() < qd_limit).all(dim=1)
+        for name in WATER_FIELDS:
+            x = getattr(self, name)
+            if x is not None:
+                bad = bad | ~torch.isfinite(x).flatten(1).all(dim=1)
+        return bad
 
 
 @dataclass(eq=False)
@@ -161,6 +212,30 @@ def _load(sim: ti.template(), q: ti.types.ndarray(), qd: ti.types.ndarray(), tau
 
 
 @ti.kernel
+def _copy_water(w: ti.template(), k: ti.i32, to_fields: ti.template(), eta: ti.types.ndarray(),
+                u: ti.types.ndarray(), v: ti.types.ndarray(), disp_in: ti.types.ndarray()):
+    """The water state between internal slot k of the grid and the arrays (``to_fields``: arrays into slot k)."""
+    ti.loop_config(serialize=w.serial)
+    for e, i, j in ti.ndrange(w.E, w.R + 1, w.R + 1):
+        if ti.static(to_fields):
+            if i < w.R and j < w.R:
+                w.eta[k, e, i, j] = eta[e, i, j]
+                w.disp_in[k, e, i, j] = disp_in[e, i, j]
+            if j < w.R:
+                w.u[k, e, i, j] = u[e, i, j]
+            if i < w.R:
+                w.v[k, e, i, j] = v[e, i, j]
+        else:
+            if i < w.R and j < w.R:
+                eta[e, i, j] = w.eta[k, e, i, j]
+                disp_in[e, i, j] = w.disp_in[k, e, i, j]
+            if j < w.R:
+                u[e, i, j] = w.u[k, e, i, j]
+            if i < w.R:
+                v[e, i, j] = w.v[k, e, i, j]
+
+
+@ti.kernel
 def _bodies(sim: ti.template(), t: ti.i32, from_arrays: ti.template(), q: ti.types.ndarray(),
             qd: ti.types.ndarray(), pos: ti.types.ndarray(), rot: ti.types.ndarray(), lin: ti.types.ndarray(),
             ang: ti.types.ndarray()):
@@ -193,11 +268,48 @@ def _bodies(sim: ti.template(), t: ti.i32, from_arrays: ti.template(), q: ti.typ
                     rot[e, b, i, j] = R[i, j]
 
 
+def _water(state: State) -> list:
+    return [getattr(state, name).detach() for name in WATER_FIELDS]
+
+
+def load(sim: Simulator, state: State, control: Control) -> None:
+    """Internal: ``state`` into the simulator's slot 0 (and the water grid's), ``control`` into its control
+    fields. Tensors are read as values (detached)."""
+    _load(sim, state.q.detach(), state.qd.detach(), control.tau.detach(), control.target.detach(),
+          control.body_force.detach(), control.body_torque.detach())
+    if sim.has_grid:
+        _copy_water(sim.water, 0, True, *_water(state))
+
+
+def store(sim: Simulator, t: int, out: State) -> State:
+    """Internal: slot ``t`` of the simulator (and the water grid's matching slot) into ``out`` with its body poses
+    and velocities; returns ``out``."""
+    _bodies(sim, int(t), False, out.q, out.qd, out.body_pos, out.body_rot, out.body_lin_vel, out.body_ang_vel)
+    if sim.has_grid:
+        _copy_water(sim.water, int(t) * sim.water.S, False, *_water(out))
+    return out
+
+
 def update_bodies(sim: Simulator, state: State) -> None:
     """Recompute ``state``'s body poses and velocities from its q and qd (after editing them by hand)."""
     state.check(sim)
     _bodies(sim, 0, True, state.q, state.qd, state.body_pos, state.body_rot, state.body_lin_vel,
             state.body_ang_vel)
+
+
+def place(sim: Simulator, state: State, env_mask=None) -> None:
+    """After writing q and qd of some envs by hand (a reset): recompute every env's body poses and velocities,
+    and with a water grid make still water around the bodies of the envs where ``env_mask`` (N,) is true
+    (None: all): a flat surface raised by the displaced volume, counted as already displaced, so that placing a
+    body makes no wave. The other envs' water is kept."""
+    update_bodies(sim, state)
+    if not sim.has_grid:
+        return
+    mask = np.ones(sim.N, dtype=bool) if env_mask is None else np.asarray(env_mask, dtype=bool)
+    _copy_water(sim.water, 0, True, *_water(state))
+    sim.water.reset(mask)
+    sim.settle_water(mask)
+    _copy_water(sim.water, 0, False, *_water(state))
 
 
 def step(sim: Simulator, state: State, control: Control, out: State, steps: int = 1) -> State:
@@ -206,20 +318,23 @@ def step(sim: Simulator, state: State, control: Control, out: State, steps: int 
 
     Raises ValueError for tensors of the wrong shape, dtype or device, a non-finite control, or more steps than
     the simulator's time slots (``sim.T - 1``). Envs whose new state is non-finite or absurdly fast are listed by
-    ``sim.blown_up(steps)`` right after the call (the caller resets them).
+    ``out.blown_up(qd_limit)`` (the caller resets them).
     """
     if not (isinstance(steps, (int, np.integer)) and 1 <= steps <= sim.T - 1):
         raise ValueError(f"steps must be an integer in 1..{sim.T - 1} (the simulator's time slots), got {steps!r}")
     state.check(sim)
     out.check(sim)
     control.check(sim)
-    total = sum(getattr(control, f.name).sum() for f in fields(control))    # NaN or inf in any entry shows
+    check_finite(control)
+    load(sim, state, control)
+    sim.steps(0, int(steps))
+    return store(sim, int(steps), out)
+
+
+def check_finite(control: Control) -> None:
+    """Raise a ValueError naming the first control tensor with a NaN or inf."""
+    total = sum(x.detach().sum() for x in control.tensors().values())    # NaN or inf in any entry shows
     if not np.isfinite(float(total)):
-        bad = next((f.name for f in fields(control) if not bool(torch.isfinite(getattr(control, f.name)).all())),
-                   None)
+        bad = next((name for name, x in control.tensors().items() if not bool(torch.isfinite(x).all())), None)
         raise ValueError(f"Control.{bad} contains NaN or inf" if bad else "Control's entries are too large: "
                          "their sum overflows")
-    _load(sim, state.q, state.qd, control.tau, control.target, control.body_force, control.body_torque)
-    sim.steps(0, int(steps))
-    _bodies(sim, int(steps), False, out.q, out.qd, out.body_pos, out.body_rot, out.body_lin_vel, out.body_ang_vel)
-    return out

@@ -19,11 +19,11 @@ Time stepping (per substep of length dts = dt / substeps), a damped symplectic E
 (the damping acts on the time-centred velocity, which makes the scheme's energy ``wave_energy(t, dt)``
 non-increasing). Stable for c dts / dx < 1/sqrt(2), c = sqrt(g depth); ``check_dt`` demands <= 0.5.
 
-Coupling sources (per public slot t, written by the body's ``box_wrench`` on fluid-refresh steps):
+Coupling sources (per public slot t, written by the body's ``box_wrench`` on water-refresh steps):
 ``disp[t]`` is the water depth displaced by the body (m, its volume below the still level / cell area) and
 ``imp_u[t]``, ``imp_v[t]`` the horizontal drag reaction impulses on the faces (N s). ``disp_in`` is the displacement
 already contained in eta, so the water volume sum((eta - disp_in) A) is conserved to round-off. On steps that are not
-refresh steps the sources are held (``hold_sources``: disp[t] = disp_in, no impulse), matching the held fluid
+refresh steps the sources are held (``hold_sources``: disp[t] = disp_in, no impulse), matching the held water
 forces on the body.
 
 Slots. Public slots t = 0 .. time_len-1 (the engine's simulation steps). With ``substeps`` = S the state
@@ -48,7 +48,7 @@ _VEL_EPS = 1e-5         #: m/s, regularises |v_rel| in the linear drag's directi
 
 @dataclass(frozen=True)
 class WaterConfig:
-    """Water and fluid-force settings (SI units). Defaults are the assignment's pool."""
+    """Water and water-force settings (SI units). Defaults are the assignment's pool."""
 
     mode: str = "grid"            #: "grid": simulated height field; "flat": the assignment's fixed plane z = depth
     resolution: int = 32          #: cells per side (16 .. 128); 32 = 0.25 m cells over the 8 m pool
@@ -67,7 +67,7 @@ class WaterConfig:
     #:                               the fractions are exact when every corner is > smoothing from the surface
     substeps: int = 1             #: water substeps per simulation step (raise if check_dt complains)
     dt: float = 1.0 / 480.0       #: s, simulation step (drag impulse deposit and CFL check)
-    refresh_every: int = 5        #: fluid forces are recomputed every this many simulation steps, held in between
+    refresh_every: int = 5        #: water forces are recomputed every this many simulation steps, held in between
 
     def __post_init__(self):
         def need(ok, name, what):
@@ -501,11 +501,6 @@ class WaterGrid:
         out = np.zeros((self.E, self.R, self.R), self._dtype())
         self._get(self.eta, t * self.S, out)
         return out
-
-    def eta_torch(self, t: int):
-        """Copy of eta at public slot t as a CPU torch tensor (E, R, R) m."""
-        import torch
-        return torch.from_numpy(self.eta_numpy(t))
 
     def velocity_numpy(self, t: int) -> tuple[np.ndarray, np.ndarray]:
         """Copies of u (E, R+1, R) and v (E, R, R+1) at public slot t, m/s."""

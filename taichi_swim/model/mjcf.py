@@ -3,7 +3,7 @@
 The export is one MuJoCo body per spec body, nested as in the spec tree (children in spec order), each at its
 joint frame (``pos``/``quat`` = ``joint_pos``/``joint_rot``) with one hinge/slide joint at the body origin and an
 explicit ``<inertial>`` (``compiler inertiafromgeom="false"``). Geoms are exported as boxes of ``geom_half``
-(the simulator's collision/fluid shapes), mass-less. A body named ``world`` is renamed ``world_`` (MuJoCo's world
+(the simulator's collision/water shapes), mass-less. A body named ``world`` is renamed ``world_`` (MuJoCo's world
 body owns that name).
 
 Approximation: MuJoCo refuses moving bodies with zero mass or inertia ("mass and inertia of moving bodies must be
