@@ -140,7 +140,7 @@ def read_progress(run_dir: Path) -> list[dict]:
 def evaluate_run(run_dir: Path, envs: EvalEnvs, num_trajs: int, seed: int, budget: float) -> list[dict]:
     """Deterministic evaluation of every periodic checkpoint (and ``final.pt``) of one run that was written within
     ``budget`` seconds of the run's wall clock, on the env configuration the run trained with."""
-    from taichi_swim.evaluate import evaluate_policy, load_policy
+    from taichi_swim.train.evaluation import evaluate_policy, load_policy
     from taichi_swim.train.checkpoint import load_checkpoint
     from taichi_swim.train.config import TrainConfig
 

@@ -19,7 +19,7 @@ the env ends the episode before ``steps`` (then ``frames`` < ``steps``). At the 
 ``record_episode`` is the importable entry point; ``record_video(env_id, env_kwargs, policy, path)`` records one
 episode at the defaults (``taichi_swim.train.logging_utils.record_video`` calls it for ``--video-every``). The env
 kwargs and the Taichi set-up come from the training settings (``RunConfig.env_kwargs``, ``init_taichi``), the
-policy of a checkpoint from ``taichi_swim.evaluate.numpy_policy``.
+policy of a checkpoint from ``taichi_swim.train.evaluation.numpy_policy``.
 """
 from __future__ import annotations
 
@@ -112,12 +112,12 @@ def _head_flag(info: dict):
 
 
 def _initial_head_flag(base, obs):
-    """Head above water in the reset state, read from the SwimVectorEnv observation (head height x2 sits after
-    q, q̇/10, torso height, torso axes, velocity and angular velocity: index 2 nj + 13); None for other envs."""
-    nj = getattr(base, "nj", None)
-    if nj is None or not hasattr(base, "sim"):
+    """Head above water in the reset state, read from the observation's ``head_height`` entry of an env with an
+    ``obs_layout`` (SwimVectorEnv); None for other envs."""
+    layout = getattr(base, "obs_layout", None)
+    if layout is None or "head_height" not in layout:
         return None
-    return bool(np.asarray(obs).reshape(-1)[2 * nj + 13] > 0)
+    return bool(np.asarray(obs).reshape(-1)[layout["head_height"].start] > 0)
 
 
 class _FrameSource:
@@ -330,7 +330,7 @@ def main(argv=None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # argparse already printed usage and the error (or --help)
         return int(exc.code or 0)
-    from taichi_swim.evaluate import load_policy, numpy_policy
+    from taichi_swim.train.evaluation import load_policy, numpy_policy
     from taichi_swim.train.checkpoint import CheckpointError
     from taichi_swim.train.config import CONTROL_MODES, ConfigError, RunConfig, TrainConfig, init_taichi
 

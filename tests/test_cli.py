@@ -11,7 +11,8 @@ import torch
 import toy_envs
 from taichi_swim.evaluate import main as evaluate_main
 from taichi_swim.train.checkpoint import load_checkpoint
-from taichi_swim.train.logging_utils import RunLogger, record_video
+from taichi_swim.train.logging_utils import RunLogger
+from taichi_swim.train.run import record_video
 from taichi_swim.train.run import StopRequest, main
 
 torch.set_num_threads(1)

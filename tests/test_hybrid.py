@@ -9,7 +9,7 @@ import pytest
 import torch
 
 import toy_envs
-from taichi_swim.evaluate import evaluate_policy
+from taichi_swim.train.evaluation import evaluate_policy
 from taichi_swim.train.run import main
 from taichi_swim.train.checkpoint import load_checkpoint
 from taichi_swim.train.hybrid import Hybrid, HybridConfig

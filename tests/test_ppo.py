@@ -6,7 +6,7 @@ import torch
 from gymnasium.vector import AutoresetMode
 
 import toy_envs
-from taichi_swim.evaluate import evaluate_policy
+from taichi_swim.train.evaluation import evaluate_policy
 from taichi_swim.train.ppo import PPO, PPOConfig
 from taichi_swim.train.rollout import successor_obs
 

@@ -8,7 +8,7 @@ import torch
 
 import toy_envs
 from shac_reference import assert_windows_match_blocks
-from taichi_swim.evaluate import evaluate_policy
+from taichi_swim.train.evaluation import evaluate_policy
 from taichi_swim.train.networks import Critic, GaussianActor
 from taichi_swim.train.normalization import ObsNormalizer
 from taichi_swim.train import shac as shac_module

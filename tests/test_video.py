@@ -14,7 +14,7 @@ import trimesh
 from taichi_swim.envs import SwimVectorEnv
 from taichi_swim.train.checkpoint import CheckpointManager
 from taichi_swim.train.config import RunConfig, TrainConfig
-from taichi_swim.train.logging_utils import record_video as training_hook
+from taichi_swim.train.run import record_video as training_hook
 from taichi_swim.train.networks import Critic, GaussianActor
 from taichi_swim.train.normalization import ObsNormalizer
 from taichi_swim.video import VideoError, main, record_episode

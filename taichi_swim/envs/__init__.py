@@ -21,5 +21,5 @@ for _id, _kwargs in TASKS.items():
                  vector_entry_point="taichi_swim.envs.processes:make_vector_env", kwargs=_kwargs,
                  max_episode_steps=None, disable_env_checker=False)
 
-__all__ = ["SwimConfig", "SwimEnv", "SwimVectorEnv", "ProcessVectorEnv", "make_vector_env", "REWARD_PRESETS",
-           "REWARD_TERMS", "TASKS"]
+__all__ = ["SwimConfig", "SwimEnv", "SwimVectorEnv", "ProcessVectorEnv", "make_env", "make_vector_env",
+           "REWARD_PRESETS", "REWARD_TERMS", "TASKS"]

@@ -357,8 +357,9 @@ class SwimVectorEnv(VectorEnv):
         geom_frac = ((geom_surface - low) / (high - low)).clamp(0.0, 1.0)
         surface = self.surface_torch(eta, pw[:, :, 0], pw[:, :, 1])
         parts = task_quantities(state, surface, self.effector_bodies)
-        entries = {"joint_angles": parts["q"], "joint_velocities": parts["qd"], "torso_height": parts["torso_rel"][:, None],
-                   "torso_axes": parts["axes"], "torso_velocity": parts["vel"], "torso_angular_velocity": parts["omega"],
+        entries = {"joint_angles": parts["q"], "joint_velocities": parts["qd"],
+                   "torso_height": parts["torso_rel"][:, None], "torso_axes": parts["axes"],
+                   "torso_velocity": parts["vel"], "torso_angular_velocity": parts["omega"],
                    "head_height": parts["head_rel"][:, None], "effector_positions": parts["effectors"],
                    "pd_targets": targets.to(dtype), "submerged_fractions": geom_frac}
         pieces = []

@@ -19,8 +19,6 @@ drag switching on or off as its normal velocity relative to the water changes si
 joint limit (the env clamps it), and the clamps of the submerged fractions when a box fully enters or leaves
 the water (smoothed over 1 mm).
 """
-import dataclasses
-
 import numpy as np
 import taichi as ti
 import torch
@@ -178,7 +176,8 @@ class DiffStepper:
             sim.backward_step(t)
         out = [self._get_slot(f.grad, 0) for f in fields]
         out += [torch.from_numpy(sim.tau.grad.to_numpy()), torch.from_numpy(sim.target.grad.to_numpy())]
-        out += [torch.tensor(sim.model.mass_scale.grad[None]), torch.from_numpy(sim.model.max_torque.grad.to_numpy()[1:])]
+        out += [torch.tensor(sim.model.mass_scale.grad[None]),
+                torch.from_numpy(sim.model.max_torque.grad.to_numpy()[1:])]
         out += [torch.tensor(sim.water.drag.grad[None] if sim.water is not None else 0.0)]
         return out
 

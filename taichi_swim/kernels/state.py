@@ -1,9 +1,10 @@
 """A batched ``State`` and ``Control`` in memory the user owns, and ``step`` from one state to the next.
 
 ``State`` is the one state type of the project: the fast path (``step``), the differentiable path
-(``taichi_swim.kernels.autodiff.control_step``) and the envs all pass it around. Both hold torch tensors (on the CPU for the CPU backend, on CUDA for CUDA) of the simulator's precision, leading
-env dimension N. Taichi kernels read and write that memory in place, so ``state.q`` is the simulated data
-itself and ``state.numpy()`` gives numpy views of it (no copy on the CPU)::
+(``taichi_swim.kernels.autodiff.control_step``) and the envs all pass it around. Both hold torch tensors (on the
+CPU for the CPU backend, on CUDA for CUDA) of the simulator's precision, leading env dimension N. Taichi kernels
+read and write that memory in place, so ``state.q`` is the simulated data itself and ``state.numpy()`` gives
+numpy views of it (no copy on the CPU)::
 
     sim = Simulator(model, num_envs=64)
     state, nxt, control = State.reference(sim), State.zeros(sim), Control.zeros(sim)

@@ -3,15 +3,12 @@ curve (``learning_curve.png``), a tqdm progress bar with FPS and ETA, and videos
 from __future__ import annotations
 
 import csv
-import logging
 import math
 import sys
 import time
 from pathlib import Path
 
 from tqdm import tqdm
-
-log = logging.getLogger(__name__)
 
 CONSOLE_LOG, CSV_LOG, CURVE_PNG, TB_DIR = "console_output.log", "progress.csv", "learning_curve.png", "tb"
 
@@ -172,17 +169,3 @@ def plot_learning_curve(rows: list[dict], path) -> Path:
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     return path
-
-
-def record_video(env_id: str, env_kwargs: dict, policy, path) -> bool:
-    """Record one episode of ``policy`` (numpy obs (N, obs_dim) -> actions) to ``path`` with
-    ``taichi_swim.video.record_video`` (imported here, on first use: training without videos never loads the
-    renderer). A failing recording logs a warning and returns False; training goes on."""
-    from taichi_swim.video import record_video as record
-
-    try:
-        record(env_id, env_kwargs, policy, path)
-    except Exception as exc:  # never stop training for a video
-        log.warning("video recording to %s failed: %s: %s", path, type(exc).__name__, exc)
-        return False
-    return True

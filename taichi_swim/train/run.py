@@ -8,6 +8,7 @@ a checkpoint (``latest.pt``, for ``--resume``; a second one stops at once) and e
 """
 from __future__ import annotations
 
+import logging
 import signal
 import sys
 import threading
@@ -16,14 +17,30 @@ from pathlib import Path
 import torch
 
 from taichi_swim.envs.make import UnknownEnvError, make_env
-from taichi_swim.evaluate import evaluate_policy, format_evaluation, numpy_policy
+from taichi_swim.train.evaluation import evaluate_policy, format_evaluation, numpy_policy
 
 from .checkpoint import CheckpointError, CheckpointManager, load_checkpoint, set_rng_state
 from .config import ConfigError, TrainConfig, init_taichi, parse_args
 from .hybrid import Hybrid
-from .logging_utils import RunLogger, record_video
+from .logging_utils import RunLogger
 from .ppo import PPO
 from .shac import SHAC, as_differentiable
+
+log = logging.getLogger(__name__)
+
+
+def record_video(env_id: str, env_kwargs: dict, policy, path) -> bool:
+    """Record one episode of ``policy`` (numpy obs (N, obs_dim) -> actions) to ``path`` with
+    ``taichi_swim.video.record_video`` (imported here, on first use: training without videos never loads the
+    renderer). A failing recording logs a warning and returns False; training goes on."""
+    from taichi_swim.video import record_video as record
+
+    try:
+        record(env_id, env_kwargs, policy, path)
+    except Exception as exc:  # never stop training for a video
+        log.warning("video recording to %s failed: %s: %s", path, type(exc).__name__, exc)
+        return False
+    return True
 
 
 def build_trainer(cfg: TrainConfig, env):
