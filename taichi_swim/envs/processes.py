@@ -1,8 +1,8 @@
 """The swimming vector env split over worker processes, one Taichi thread each.
 
-On the CPU, Taichi's thread pool costs two context switches per kernel launch and a second pool thread added
-at most 1.22x (README); one process per core with its loops on the calling thread (``runtime.serial_loops``)
-scales with the cores instead. ``ProcessVectorEnv(num_envs, workers=2, **kwargs)`` gives worker ``i`` a
+On the CPU, Taichi's thread pool costs two context switches per kernel launch and scales poorly with a second
+thread (``benchmarks/bench_step.py`` against ``bench_env.py``); one process per core with its loops on the
+calling thread (``runtime.serial_loops``) scales with the cores instead. ``ProcessVectorEnv(num_envs, workers=2, **kwargs)`` gives worker ``i`` a
 contiguous block of the envs, a ``SwimVectorEnv`` of its own and the seed ``seed + i``; a step sends every
 worker its actions before waiting for any of them. Observations, rewards and ``info`` entries are concatenated
 in env order, so the batch behaves like one ``SwimVectorEnv`` (same autoreset, ``final_obs``, reward terms).

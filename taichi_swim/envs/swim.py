@@ -26,7 +26,8 @@ REWARD_TERMS = ("head_above_water", "head_clearance", "surface_distance", "rise"
 
 # "float" weighs head_clearance 1: once the head is out, head_above_water saturates within ~5 cm and nothing else
 # rewards a margin, so policies hovered the head at the surface and lost it; with the term, PPO's head-up fraction
-# was higher at every checkpoint from 0.8M env steps on (91.5 % against 78.9 % at 2.3M, seed 1, README).
+# was higher at every checkpoint from 0.8M env steps on (91.5 % against 78.9 % at 2.3M, seed 1,
+# docs/experiments/float.md).
 REWARD_PRESETS = {
     "float": dict(head_above_water=1.0, head_clearance=1.0, surface_distance=1.0, rise=1.0, upright=0.2,
                   forward_velocity=0.0, joint_velocity=0.05, joint_limit=0.05, torque=0.05, alive=0.0),
@@ -83,7 +84,7 @@ class SwimConfig:
     water: str = "grid"
     """'grid' (simulated free surface) or 'flat' (the assignment's plane)"""
     grid_resolution: int = 32
-    """water cells per side in grid mode (32 = 0.25 m cells; chosen by measurement, see README)"""
+    """water cells per side in grid mode (32 = 0.25 m cells; the choice is measured in benchmarks/README.md)"""
     water_damping: float = 0.2
     """wave damping rate [1/s]"""
     drag_coef: float = 300.0
