@@ -9,7 +9,7 @@ import argparse
 import dataclasses
 import sys
 
-from taichi_swim.envs.make import UnknownEnvError, make_env
+from taichi_swim.envs.make import UnknownEnvError, make_env, require_registered
 from taichi_swim.train.checkpoint import CheckpointError, CheckpointManager
 from taichi_swim.train.config import CONTROL_MODES, ConfigError, TrainConfig, init_taichi
 from taichi_swim.train.evaluation import evaluate_policy, format_evaluation, load_policy
@@ -29,11 +29,15 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if args.num_trajs < 1:
         parser.error(f"--num-trajs must be >= 1, got {args.num_trajs}")
+    if args.num_envs is not None and args.num_envs < 1:
+        parser.error(f"--num-envs must be >= 1, got {args.num_envs}")
     ckpts = CheckpointManager(args.load_dir)
     path = ckpts.final if args.iter is None else ckpts.path(args.iter)
     try:
         actor, normalizer, config = load_policy(path)
         run = TrainConfig.from_saved(config).run    # env, control mode, water, env options and precision of training
+        if args.env_name is None:                   # an id read from the file is data: only registered ones
+            require_registered(run.env_name, f"checkpoint {path}")
         run = dataclasses.replace(run, env_name=args.env_name or run.env_name,
                                   control_mode=CONTROL_MODES.get(args.using_torque_ctrl, run.control_mode))
         init_taichi(run.precision)

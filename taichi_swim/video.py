@@ -359,6 +359,12 @@ def main(argv=None) -> int:
             label = f"{ckpt} ({'stochastic' if args.non_det else 'deterministic'})"
         # the training run's env settings (control mode, water, env options, precision), else the defaults
         run = TrainConfig.from_saved(config).run if config is not None else RunConfig()
+        if config is not None and not args.env_name:    # an id read from the file is data: only registered ones
+            from taichi_swim.envs.make import require_registered
+            try:
+                require_registered(run.env_name, f"checkpoint {ckpt}")
+            except ValueError as exc:
+                raise VideoError(str(exc)) from None
         run = dataclasses.replace(run, env_name=resolve_env_id(args.env_name or run.env_name),
                                   control_mode=CONTROL_MODES.get(args.using_torque_ctrl, run.control_mode),
                                   water=args.water or run.water, precision=args.precision or run.precision)

@@ -8,6 +8,79 @@ class UnknownEnvError(ValueError):
     """No environment is registered under the id; the message names it."""
 
 
+def is_registered(env_id: str) -> bool:
+    """Whether ``env_id`` is a registered gymnasium id (after ``taichi_swim.envs`` registered its own); a
+    ``module:Id`` form is not (it would import ``module``)."""
+    import gymnasium as gym
+
+    import taichi_swim.envs  # noqa: F401  (registers taichi_swim/* ids)
+
+    return ":" not in env_id and env_id in gym.registry
+
+
+def require_registered(env_id: str, source: str) -> None:
+    """``UnknownEnvError`` unless ``env_id`` (read from ``source``, e.g. a checkpoint) is a registered id: ids from
+    files are data, never a module to import."""
+    if not is_registered(env_id):
+        raise UnknownEnvError(f"env_name {env_id!r} from {source} is not a registered environment id (ids read "
+                              "from files are never imported; give the env with --env-name to use it)")
+
+
+def check_env_kwargs(env_id: str, kwargs: dict | None) -> None:
+    """For a taichi_swim env: ``ValueError`` naming the first unknown or invalid constructor kwarg (the checks of
+    ``SwimConfig.validate``), without building the env, so that bad ``--env-options`` fail before any worker
+    starts. Other envs' kwargs are left to their constructors."""
+    import dataclasses
+    import inspect
+
+    import gymnasium as gym
+
+    from .processes import ProcessVectorEnv
+    from .swim import SwimConfig, SwimVectorEnv
+
+    try:
+        spec = gym.spec(env_id.split(":", 1)[-1])
+    except gym.error.Error:
+        return
+    if not str(spec.vector_entry_point or "").startswith("taichi_swim."):
+        return
+    config_keys = {f.name for f in dataclasses.fields(SwimConfig)}
+    known = config_keys | (set(inspect.signature(SwimVectorEnv.__init__).parameters)
+                           | set(inspect.signature(ProcessVectorEnv.__init__).parameters)) - {"self", "kwargs", "config"}
+    options = {**(spec.kwargs or {}), **(kwargs or {})}
+    unknown = sorted(set(options) - known)
+    if unknown:
+        raise ValueError(f"env_options: unknown option {unknown[0]!r} for {env_id}; known: {sorted(known)}")
+    try:
+        SwimConfig(**{k: v for k, v in options.items() if k in config_keys}).validate()
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"env_options: {exc}") from None
+
+
+def space_sizes(env_id: str, kwargs: dict | None) -> tuple[int, int] | None:
+    """(observation size, action size) of a taichi_swim env with these kwargs, worked out without building it
+    (no Taichi, no worker); None for other envs. The kwargs are checked first (``check_env_kwargs``)."""
+    import dataclasses
+
+    import gymnasium as gym
+
+    from ..model.urdf import humanoid_spec
+    from .swim import SwimConfig, observation_layout
+
+    check_env_kwargs(env_id, kwargs)
+    try:
+        spec = gym.spec(env_id.split(":", 1)[-1])
+    except gym.error.Error:
+        return None
+    if not str(spec.vector_entry_point or "").startswith("taichi_swim."):
+        return None
+    names = {f.name for f in dataclasses.fields(SwimConfig)}
+    config = SwimConfig(**{k: v for k, v in {**(spec.kwargs or {}), **(kwargs or {})}.items() if k in names})
+    model = humanoid_spec()
+    layout = observation_layout(model.num_dofs, len(model.geom_body), config.control_mode == "position")
+    return max(s.stop for s in layout.values()), model.num_dofs
+
+
 def make_env(env_id: str, num_envs: int, kwargs: dict | None = None, workers: int = 1):
     """``gymnasium.make_vec`` with the id's vector entry point when it has one, else a ``SyncVectorEnv``.
 

@@ -11,12 +11,19 @@ the workers with ``run_async`` (``taichi_swim.train.shac.shac_window_in_worker``
 
 ``run_async(fn, args)`` / ``run_wait()`` run a function on each worker's own envs without a round trip per step
 (PPO collects whole rollouts this way, ``taichi_swim.train.rollout``); the parent is free meanwhile.
+
+A worker that dies, or does not answer within ``worker_timeout`` seconds (a hang, a SIGSTOP), raises a
+``WorkerError`` naming the worker, its pid and its envs; the env is unusable afterwards. ``close()`` never waits
+long: workers that do not exit when asked are killed, and all are reaped (no zombies).
 """
 from __future__ import annotations
 
 import multiprocessing as mp
 import signal
+import threading
+import time
 import traceback
+from multiprocessing.connection import wait as wait_any
 
 import gymnasium as gym
 import numpy as np
@@ -24,6 +31,17 @@ from gymnasium.vector import VectorEnv
 
 from .. import runtime
 from .swim import SwimVectorEnv
+
+
+#: seconds a worker may take to answer one command (a step, a reset, a whole rollout or SHAC window) before it
+#: counts as hung; generous, since a worker's first step or window compiles its kernels
+DEFAULT_TIMEOUT = 1800.0
+CLOSE_GRACE = 5.0       # seconds close() waits for a worker to exit on its own before killing it
+
+
+class WorkerError(RuntimeError):
+    """An env worker died or stopped answering; the message names the worker and its envs. The
+    ``ProcessVectorEnv`` is unusable afterwards (close it)."""
 
 
 def split(num_envs: int, workers: int) -> list[int]:
@@ -120,7 +138,11 @@ class ProcessVectorEnv(VectorEnv):
     Workers are spawned (Taichi's runtime must not be forked): build this env under ``if __name__ == "__main__":``.
     """
 
-    def __init__(self, num_envs: int = 2, workers: int = 2, render_mode: str | None = None, **kwargs):
+    def __init__(self, num_envs: int = 2, workers: int = 2, render_mode: str | None = None,
+                 worker_timeout: float | None = DEFAULT_TIMEOUT, **kwargs):
+        if not (worker_timeout is None or worker_timeout > 0):
+            raise ValueError(f"worker_timeout must be > 0 seconds or None, got {worker_timeout!r}")
+        self.timeout, self._failure = worker_timeout, None
         if not (isinstance(workers, (int, np.integer)) and workers >= 1):
             raise ValueError(f"workers must be a positive integer, got {workers!r}")
         if not (isinstance(num_envs, (int, np.integer)) and num_envs >= workers):
@@ -139,8 +161,8 @@ class ProcessVectorEnv(VectorEnv):
             child.close()
             self._conns.append(parent)
             self._procs.append(proc)
-        try:
-            replies = self._gather()
+        try:       # building the envs compiles kernels: at least the default timeout
+            replies = self._gather(None if worker_timeout is None else max(worker_timeout, DEFAULT_TIMEOUT))
         except BaseException:
             self.close()
             raise
@@ -153,35 +175,93 @@ class ProcessVectorEnv(VectorEnv):
     def workers(self) -> int:
         return len(self._conns)
 
-    def _gather(self) -> list:
-        """Replies of every worker, in order; a worker's error is raised after all replies are in."""
-        replies, error = [], None
-        for i, conn in enumerate(self._conns):
-            try:
-                status, payload = conn.recv()
-            except EOFError:
-                status, payload = "error", (RuntimeError(
-                    f"env worker {i} died (its output is above; workers are spawned, so a script that builds a "
-                    "ProcessVectorEnv must do so under `if __name__ == \"__main__\":`)"), "")
-            if status == "error" and error is None:
-                error = (i, *payload)
-            replies.append(payload)
+    def _describe(self, i: int) -> str:
+        lo, hi = int(self._offsets[i]), int(self._offsets[i + 1])
+        return f"env worker {i} of {self.workers} (pid {self._procs[i].pid}, envs {lo}..{hi - 1})"
+
+    def _fail(self, message: str):
+        """Record the failure (every later call raises it too) and raise it as a ``WorkerError``."""
+        self._failure = message
+        self._running = False
+        raise WorkerError(message)
+
+    def _dead(self, i: int) -> str:
+        proc = self._procs[i]
+        proc.join(timeout=1.0)
+        code = proc.exitcode
+        how = (f"was killed by {signal.Signals(-code).name}" if code is not None and code < 0 else
+               f"exited with status {code}" if code is not None else "closed its pipe")
+        return (f"{self._describe(i)} died: it {how} (its output, if any, is above; workers are spawned, so a "
+                "script that builds a ProcessVectorEnv must do so under `if __name__ == \"__main__\":`)")
+
+    def _gather(self, timeout: float | None = -1.0) -> list:
+        """Replies of every worker, in order; a worker's error is raised after all replies are in. A worker that
+        dies, or gives no answer within ``timeout`` seconds (default ``self.timeout``), raises a ``WorkerError``
+        naming it and its envs."""
+        timeout = self.timeout if timeout == -1.0 else timeout
+        deadline = None if timeout is None else time.monotonic() + timeout
+        replies, waiting = [None] * self.workers, set(range(self.workers))
+        while waiting:
+            left = None if deadline is None else max(deadline - time.monotonic(), 0.0)
+            handles = {self._conns[i]: i for i in waiting} | {self._procs[i].sentinel: i for i in waiting}
+            ready = wait_any(list(handles), timeout=left)
+            if not ready:
+                hung = ", ".join(self._describe(i) for i in sorted(waiting))
+                self._fail(f"{hung}: no answer within {timeout:g} s (hung or stopped?); raise the "
+                           "ProcessVectorEnv's worker_timeout if its work takes longer")
+            for handle in ready:
+                i = handles[handle]
+                if i not in waiting:
+                    continue
+                conn = self._conns[i]
+                if handle is not conn and not conn.poll():
+                    self._fail(self._dead(i))
+                try:
+                    replies[i] = conn.recv()
+                except (EOFError, OSError):
+                    self._fail(self._dead(i))
+                waiting.discard(i)
+        error = next(((i, *payload) for i, (status, payload) in enumerate(replies) if status == "error"), None)
         if error is not None:
             i, exc, trace = error
             if hasattr(exc, "add_note"):
                 exc.add_note(f"(raised in env worker {i} of {self.workers}:\n{trace})")
             raise exc
-        return replies
+        return [payload for _, payload in replies]
 
     def _broadcast(self, command: str, payloads) -> list:
         self._send(command, payloads)
         return self._gather()
 
     def _send(self, command: str, payloads) -> None:
+        if self._failure is not None:
+            raise WorkerError(f"ProcessVectorEnv is unusable: {self._failure}")
         if self._running:
             raise RuntimeError(f"ProcessVectorEnv: cannot {command} while a run_async is in flight; call run_wait() first")
-        for conn, payload in zip(self._conns, payloads):
-            conn.send((command, payload))
+        payloads = list(payloads)
+        for i, proc in enumerate(self._procs):
+            if not proc.is_alive():
+                self._fail(self._dead(i))
+        # a large message blocks in send until the worker reads it: send from threads, so that a hung worker
+        # cannot block us beyond the timeout
+        errors = [None] * self.workers
+
+        def send(i):
+            try:
+                self._conns[i].send((command, payloads[i]))
+            except (BrokenPipeError, ConnectionResetError, OSError) as exc:
+                errors[i] = exc
+        threads = [threading.Thread(target=send, args=(i,), daemon=True) for i in range(self.workers)]
+        for t in threads:
+            t.start()
+        deadline = None if self.timeout is None else time.monotonic() + self.timeout
+        for i, t in enumerate(threads):
+            t.join(None if deadline is None else max(deadline - time.monotonic(), 0.0))
+            if t.is_alive():
+                self._fail(f"{self._describe(i)}: does not read its messages within {self.timeout:g} s "
+                           "(hung or stopped?)")
+            if errors[i] is not None:
+                self._fail(self._dead(i))
 
     def run_async(self, fn, args: list) -> None:
         """Start ``fn(env, store, args[i])`` in worker ``i`` on its ``SwimVectorEnv`` and return at once.
@@ -222,30 +302,43 @@ class ProcessVectorEnv(VectorEnv):
         """Worker 0's ``render()`` (its first env)."""
         if self._running:
             raise RuntimeError("ProcessVectorEnv: cannot render while a run_async is in flight; call run_wait() first")
-        self._conns[0].send(("render", None))
-        status, payload = self._conns[0].recv()
+        if self._failure is not None:
+            raise WorkerError(f"ProcessVectorEnv is unusable: {self._failure}")
+        try:
+            self._conns[0].send(("render", None))
+        except (BrokenPipeError, ConnectionResetError, OSError):
+            self._fail(self._dead(0))
+        if not self._conns[0].poll(self.timeout):
+            self._fail(f"{self._describe(0)}: no answer within {self.timeout:g} s (hung or stopped?)")
+        try:
+            status, payload = self._conns[0].recv()
+        except (EOFError, OSError):
+            self._fail(self._dead(0))
         if status == "error":
             raise payload[0]
         return payload
 
     def close(self, **kwargs):
+        """Stop the workers. Never blocks for long: a worker that does not exit within ``CLOSE_GRACE`` seconds
+        of being asked (hung, stopped, busy with a run in flight) is killed; every worker is reaped."""
         if not getattr(self, "_procs", None):
             return
-        if self._running:
-            try:
-                self.run_wait()
-            except Exception:      # closing anyway: a failed run's result is of no use now
-                pass
-        for conn in self._conns:
-            try:
-                conn.send(("close", None))
-                conn.recv()
-            except (BrokenPipeError, EOFError, OSError):
-                pass
+        self._running = False
+        deadline = time.monotonic() + CLOSE_GRACE
+        if self._failure is None:
+            closing = [threading.Thread(target=_send_quietly, args=(conn, ("close", None)), daemon=True)
+                       for conn in self._conns]
+            for t in closing:
+                t.start()
+            for t in closing:
+                t.join(max(deadline - time.monotonic(), 0.0))
         for proc in self._procs:
-            proc.join(timeout=10)
+            proc.join(timeout=max(deadline - time.monotonic(), 0.0))
             if proc.is_alive():
-                proc.kill()
+                proc.kill()          # SIGKILL also ends a stopped process
+            proc.join(timeout=5.0)
+        for conn in self._conns:
+            conn.close()
         self._conns, self._procs = [], []
 
     def __del__(self):
@@ -255,8 +348,17 @@ class ProcessVectorEnv(VectorEnv):
             pass
 
 
+def _send_quietly(conn, message) -> None:
+    try:
+        conn.send(message)
+    except (BrokenPipeError, ConnectionResetError, OSError):
+        pass
+
+
 def make_vector_env(num_envs: int = 1, workers: int = 1, **kwargs):
-    """``gymnasium.make_vec``'s vector entry point: ``SwimVectorEnv`` for ``workers=1``, else ``ProcessVectorEnv``."""
+    """``gymnasium.make_vec``'s vector entry point: ``SwimVectorEnv`` for ``workers=1``, else ``ProcessVectorEnv``
+    (``worker_timeout`` applies to the latter only)."""
     if workers == 1:
+        kwargs.pop("worker_timeout", None)
         return SwimVectorEnv(num_envs, **kwargs)
     return ProcessVectorEnv(num_envs, workers, **kwargs)

@@ -61,6 +61,7 @@ def observation_layout(num_joints: int, num_geoms: int, position_mode: bool) -> 
 HEAD_OFFSET = (0.0, 0.0, 0.19)      # head centre in the torso frame (m)
 HEAD_CLEARANCE = 0.15               # head height above the surface where the head_clearance term saturates (m)
 END_EFFECTORS = ("right_foot", "left_foot", "right_hand", "left_hand")
+MAX_START_HEIGHT = 10.0             # torso start heights above this (m; the water is 2 m deep) are refused
 
 
 @dataclass
@@ -120,6 +121,14 @@ class SwimConfig:
             need(math.isfinite(getattr(self, name)) and getattr(self, name) > 0, name, "must be finite and > 0")
         for name in ("reset_noise_q", "reset_noise_qd", "water_damping", "torque_speed_limit"):
             need(math.isfinite(getattr(self, name)) and getattr(self, name) >= 0, name, "must be finite and >= 0")
+        need(self.reset_noise_q <= math.pi, "reset_noise_q", "must be <= pi")
+        need(self.reset_noise_qd <= self.blowup_velocity / 10, "reset_noise_qd", "must be <= blowup_velocity / 10")
+        need(self.start_height is None or (isinstance(self.start_height, (int, float)) and
+                                           0 < self.start_height <= MAX_START_HEIGHT),
+             "start_height", f"must be unset or in (0, {MAX_START_HEIGHT}] m")
+        need(isinstance(self.reward_weights, dict) and all(
+            isinstance(w, (int, float)) and not isinstance(w, bool) and math.isfinite(w)
+            for w in self.reward_weights.values()), "reward_weights", "must map terms to finite numbers")
         need(self.invalid_action in ("raise", "zero"), "invalid_action", "must be 'raise' or 'zero'")
         need(self.reward_preset is None or self.reward_preset in REWARD_PRESETS, "reward_preset",
              f"must be one of {sorted(REWARD_PRESETS)}")

@@ -7,8 +7,8 @@ problem raises :class:`URDFError` naming the offending joint or link.
 Mass properties come from the collision geometry only (``<inertial>`` is ignored): each geom is a solid of
 uniform ``density`` (kg/m^3), times ``mass_scale``. Supported geometry: ``box``, ``sphere``, ``cylinder`` and
 ``capsule`` (axis = the geom's z; ``length`` is the cylindrical part, the caps add ``radius`` at each end) and
-``mesh`` (loaded with trimesh relative to the URDF's directory; a mesh that does not enclose a volume is replaced
-by its convex hull). A link without collision geometry is massless.
+``mesh`` (loaded with trimesh relative to the URDF's directory, and only from inside it unless the caller allows
+another ``mesh_root``; a mesh that does not enclose a volume is replaced by its convex hull). A link without collision geometry is massless.
 
 Fixed joints are folded into the parent body. The ``floating`` argument chooses the base, except that a root link
 named ``world`` is always welded (ROOT_FIXED), and a geometry-less root attached to its single child by a
@@ -20,6 +20,7 @@ from __future__ import annotations
 import heapq
 import io
 import os
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -40,6 +41,12 @@ _UNSUPPORTED = {"planar"}
 
 class URDFError(ValueError):
     """A URDF that cannot be turned into a ModelSpec; the message names the offending joint or link."""
+
+
+MAX_URDF_BYTES = 16 * 2**20     #: larger URDF documents are refused
+MAX_MESH_BYTES = 64 * 2**20     #: larger mesh files are refused
+MAX_LINKS = 1000                #: URDFs with more links are refused
+TINY_MASS_RATIO = 1e-6          #: a body lighter than this times its parent's mass gets a warning
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -100,6 +107,18 @@ def _mesh_geom(link: str, path: Path, scale, origin: np.ndarray) -> _Geom:
         raise URDFError(f"link '{link}': cannot load mesh '{path}': {exc}") from exc
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
         raise URDFError(f"link '{link}': mesh '{path}' has no triangles")
+    if not np.isfinite(mesh.vertices).all():
+        raise URDFError(f"link '{link}': mesh '{path}' has NaN or infinite vertices")
+    try:
+        return _mesh_properties(link, path, mesh, scale, origin)
+    except URDFError:
+        raise
+    except Exception as exc:  # qhull (degenerate, flat or collinear points) and trimesh raise their own types
+        raise URDFError(f"link '{link}': mesh '{path}' is degenerate (no solid convex hull): "
+                        f"{type(exc).__name__}: {str(exc).strip().splitlines()[0] if str(exc).strip() else ''}") from None
+
+
+def _mesh_properties(link: str, path: Path, mesh, scale, origin: np.ndarray) -> _Geom:
     if scale is not None:
         mesh.apply_scale(scale)
     if not mesh.is_volume:
@@ -148,17 +167,27 @@ def _numbers(elem, attr: str, n: int, where: str, default: str | None = None) ->
     return values
 
 
-def _resolve_mesh(filename: str, base_dir: Path) -> Path:
-    """Mesh path: absolute, ``file://``, relative to the URDF directory, or ``package://pkg/rest`` (rest is looked
-    for under the URDF directory and its parent)."""
+def _resolve_mesh(filename: str, base_dir: Path, mesh_root: Path | None = None) -> Path:
+    """Mesh path: relative to the URDF directory, ``file://`` or absolute, or ``package://pkg/rest`` (rest is looked
+    for under the URDF directory and its parent). The file must lie inside the URDF's directory, or inside
+    ``mesh_root`` when the caller gives one: paths that leave it (``..``, absolute, ``file://``, symbolic links)
+    are refused."""
     if filename.startswith("file://"):
         filename = filename[len("file://"):]
     candidates = [base_dir / filename]
     if filename.startswith("package://"):
         rest = filename[len("package://"):].partition("/")[2]
         candidates = [base_dir / rest, base_dir.parent / rest]
-    for cand in candidates:
+    root = (mesh_root if mesh_root is not None else base_dir).resolve()
+    inside = [c for c in candidates if c.resolve().is_relative_to(root)]
+    if not inside:
+        raise URDFError(f"mesh file '{filename}' lies outside the model's directory {root} (pass mesh_root to "
+                        "load_urdf to allow another directory)")
+    for cand in inside:
         if cand.is_file():
+            size = cand.stat().st_size
+            if size > MAX_MESH_BYTES:
+                raise URDFError(f"mesh file '{filename}' is {size} bytes, more than the {MAX_MESH_BYTES} allowed")
             return cand
     raise URDFError(f"mesh file '{filename}' not found (looked for {', '.join(str(c) for c in candidates)})")
 
@@ -235,6 +264,8 @@ def _validate(text: bytes) -> _Checked:
                 capsules.add((name, c))
     if not links:
         raise URDFError("the URDF defines no <link>")
+    if len(links) > MAX_LINKS:
+        raise URDFError(f"the URDF defines {len(links)} links, more than the {MAX_LINKS} allowed")
 
     parent_of: dict[str, str] = {}
     joint_names: set[str] = set()
@@ -277,12 +308,14 @@ def _validate(text: bytes) -> _Checked:
             if limit is not None:
                 lo, hi = (_numbers(limit, a, 1, f"joint '{name}' <limit>", "0")[0] for a in ("lower", "upper"))
                 for attr in ("effort", "velocity"):
-                    _numbers(limit, attr, 1, f"joint '{name}' <limit>")
+                    if _numbers(limit, attr, 1, f"joint '{name}' <limit>")[0] < 0:
+                        raise URDFError(f"joint '{name}': <limit> {attr}={limit.get(attr)} must be >= 0")
                 if jtype != "continuous" and lo > hi:
                     raise URDFError(f"joint '{name}': <limit> lower {lo} > upper {hi}")
             dyn = joint.find("dynamics")
             for attr in ("damping", "friction"):
-                _numbers(dyn, attr, 1, f"joint '{name}' <dynamics>", "0")
+                if _numbers(dyn, attr, 1, f"joint '{name}' <dynamics>", "0")[0] < 0:
+                    raise URDFError(f"joint '{name}': <dynamics> {attr}={dyn.get(attr)} must be >= 0")
 
     roots = [n for n in links if n not in parent_of]
     if not roots:
@@ -310,29 +343,37 @@ def _validate(text: bytes) -> _Checked:
 
 
 def _read(path_or_string) -> tuple[bytes, Path]:
-    """(document bytes, directory for relative mesh paths) from a path or an XML string."""
+    """(document bytes, directory for relative mesh paths) from a path or an XML string (at most
+    ``MAX_URDF_BYTES``)."""
     if isinstance(path_or_string, bytes):
-        return path_or_string, Path.cwd()
-    if isinstance(path_or_string, str) and path_or_string.lstrip().startswith("<"):
-        return path_or_string.encode("utf-8"), Path.cwd()
-    path = Path(os.fspath(path_or_string))
-    if not path.is_file():
-        raise URDFError(f"URDF file '{path}' not found")
-    return path.read_bytes(), path.resolve().parent
+        text, base = path_or_string, Path.cwd()
+    elif isinstance(path_or_string, str) and path_or_string.lstrip().startswith("<"):
+        text, base = path_or_string.encode("utf-8"), Path.cwd()
+    else:
+        path = Path(os.fspath(path_or_string))
+        if not path.is_file():
+            raise URDFError(f"URDF file '{path}' not found")
+        if path.stat().st_size > MAX_URDF_BYTES:
+            raise URDFError(f"URDF file '{path}' is {path.stat().st_size} bytes, more than the {MAX_URDF_BYTES} "
+                            "allowed")
+        text, base = path.read_bytes(), path.resolve().parent
+    if len(text) > MAX_URDF_BYTES:
+        raise URDFError(f"the URDF is {len(text)} bytes, more than the {MAX_URDF_BYTES} allowed")
+    return text, base
 
 
 def _pose(origin) -> np.ndarray:
     return np.eye(4) if origin is None else np.asarray(origin, dtype=np.float64)
 
 
-def _link_geoms(link, capsules: set[tuple[str, int]], base_dir: Path) -> list[_Geom]:
+def _link_geoms(link, capsules: set[tuple[str, int]], base_dir: Path, mesh_root: Path | None = None) -> list[_Geom]:
     """The collision geoms of a yourdfpy link, in the link frame, at unit density."""
     geoms = []
     for c, col in enumerate(link.collisions):
         origin, g = _pose(col.origin), col.geometry
         if g.mesh is not None:
             try:
-                path = _resolve_mesh(g.mesh.filename, base_dir)
+                path = _resolve_mesh(g.mesh.filename, base_dir, mesh_root)
             except URDFError as exc:
                 raise URDFError(f"link '{link.name}': {exc}") from None
             geoms.append(_mesh_geom(link.name, path, g.mesh.scale, origin))
@@ -350,14 +391,19 @@ def _link_geoms(link, capsules: set[tuple[str, int]], base_dir: Path) -> list[_G
     return geoms
 
 
-def load_urdf(path_or_string, density: float = 1000.0, floating: bool = True, mass_scale: float = 1.0) -> ModelSpec:
+def load_urdf(path_or_string, density: float = 1000.0, floating: bool = True, mass_scale: float = 1.0,
+              mesh_root=None) -> ModelSpec:
     """Build a ModelSpec from a URDF file path (str/PathLike) or an XML string/bytes.
 
     density: kg/m^3 of every collision geom; mass_scale multiplies every mass and inertia (not the volumes);
     floating: floating base (ROOT_FREE) or base welded to the world (ROOT_FIXED), unless the URDF's root is a
     geometry-less "world" link that says otherwise. Bodies follow the URDF's joint order (stably sorted so parents
-    come first); relative mesh paths are resolved from the URDF's directory (the working directory for strings).
-    Raises URDFError (a ValueError) naming the joint or link at fault.
+    come first); relative mesh paths are resolved from the URDF's directory (the working directory for strings),
+    and a mesh outside that directory (``..``, absolute, ``file://``) is refused unless it lies inside
+    ``mesh_root``. Raises URDFError (a ValueError) naming the joint or link at fault; negative effort, velocity,
+    damping or friction, documents over ``MAX_URDF_BYTES``, meshes over ``MAX_MESH_BYTES`` and more than
+    ``MAX_LINKS`` links are refused. A body lighter than ``TINY_MASS_RATIO`` times its parent gets a
+    ``UserWarning`` (its dynamics are ill-conditioned).
     """
     if not density > 0 or not mass_scale > 0:
         raise ValueError(f"density ({density}) and mass_scale ({mass_scale}) must be positive")
@@ -370,7 +416,8 @@ def load_urdf(path_or_string, density: float = 1000.0, floating: bool = True, ma
         raise URDFError(f"yourdfpy could not parse the URDF: {exc!r}") from exc
 
     link_map = {link.name: link for link in robot.links}
-    geoms = {name: _link_geoms(link, checked.capsules, base_dir) for name, link in link_map.items()}
+    root_dir = None if mesh_root is None else Path(os.fspath(mesh_root))
+    geoms = {name: _link_geoms(link, checked.capsules, base_dir, root_dir) for name, link in link_map.items()}
     child_joints: dict[str, list] = {name: [] for name in link_map}
     for joint in robot.joints:
         child_joints[joint.parent].append(joint)
@@ -448,6 +495,12 @@ def load_urdf(path_or_string, density: float = 1000.0, floating: bool = True, ma
         if subtree[i] == 0 and (i > 0 or root_type == ROOT_FREE):
             raise URDFError(f"link '{body_links[i]}' is massless and has no massive descendant "
                             "(no collision geometry): its dynamics would be singular")
+
+    for i in range(1, nb):
+        if 0 < mass[i] < TINY_MASS_RATIO * mass[parent[i]]:
+            warnings.warn(f"link '{body_links[i]}' weighs {mass[i]:.3g} kg, less than {TINY_MASS_RATIO:g} times its "
+                          f"parent '{body_links[parent[i]]}' ({mass[parent[i]]:.3g} kg): its joint's dynamics are "
+                          "ill-conditioned", UserWarning, stacklevel=2)
 
     flat = [g for gs in body_geoms for g in gs]
     spec = ModelSpec(

@@ -14,7 +14,10 @@ hold the settings in one flat dict; this code reads version 2 only.
 
 Files are written to a temporary file in the same directory and moved into place with ``os.replace``, so an
 interrupted save never leaves a partial file under a checkpoint name. ``CheckpointManager`` writes periodic
-``ckpt_{iteration:06d}.pt`` plus ``latest.pt``, and ``final.pt`` at the end.
+``ckpt_{iteration:06d}.pt`` plus ``latest.pt``, and ``final.pt`` at the end; the temporary files of a write that
+was killed (``.{name}.*.tmp``) are removed by the next save and by ``resumable``, which falls back to the newest
+intact ``ckpt_*.pt`` when ``latest.pt`` is damaged. ``load_networks`` builds the actor and critic a checkpoint
+describes and refuses weights that do not fit them.
 """
 from __future__ import annotations
 
@@ -76,6 +79,9 @@ def _plain(value):
     return value
 
 
+TMP_GLOB = ".*.pt.*.tmp"        # _atomic_write's temporary files
+
+
 def _atomic_write(path: Path, data: bytes) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
@@ -124,11 +130,56 @@ def load_checkpoint(path) -> dict:
     return payload
 
 
+def load_networks(payload: dict, where: str = "checkpoint"):
+    """(actor, critic) built from a checkpoint's ``actor_kwargs``/``critic_kwargs`` with its weights loaded;
+    ``CheckpointError`` if the kwargs are invalid or the weights do not fit them."""
+    from .networks import Critic, GaussianActor
+
+    try:
+        actor = GaussianActor(**payload["actor_kwargs"])
+        actor.load_state_dict(payload["actor"])
+        critic = Critic(**payload["critic_kwargs"])
+        critic.load_state_dict(payload["critic"])
+    except (TypeError, ValueError, RuntimeError, KeyError) as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise CheckpointError(f"{where}: its networks do not match its own actor_kwargs/critic_kwargs: "
+                              f"{type(exc).__name__}: {first}") from None
+    return actor, critic
+
+
 class CheckpointManager:
     """Periodic ``ckpt_{iteration:06d}.pt``, ``latest.pt`` and ``final.pt`` in ``save_dir``."""
 
     def __init__(self, save_dir):
         self.save_dir = Path(save_dir)
+
+    def remove_temporaries(self) -> list[Path]:
+        """Delete the temporary files that a killed write left in ``save_dir``; returns them."""
+        found = sorted(self.save_dir.glob(TMP_GLOB)) if self.save_dir.is_dir() else []
+        for path in found:
+            path.unlink(missing_ok=True)
+        return found
+
+    def periodic(self) -> list[Path]:
+        """The ``ckpt_*.pt`` files, newest (highest iteration) first."""
+        return sorted(self.save_dir.glob("ckpt_[0-9]*.pt"), reverse=True)
+
+    def resumable(self) -> tuple[Path, dict, str | None]:
+        """(path, payload, note) of the checkpoint to resume from: ``latest.pt`` if it loads, else the newest
+        ``ckpt_*.pt`` that does (``note`` then says why); leftover temporary files are removed first.
+        ``CheckpointError`` (about ``latest.pt``) when none loads."""
+        self.remove_temporaries()
+        try:
+            return self.latest, load_checkpoint(self.latest), None
+        except CheckpointError as exc:
+            problem = exc
+        for path in self.periodic():
+            try:
+                payload = load_checkpoint(path)
+            except CheckpointError:
+                continue
+            return path, payload, f"{problem}; resuming from {path.name}, the newest intact checkpoint"
+        raise problem
 
     @property
     def latest(self) -> Path:
@@ -142,6 +193,7 @@ class CheckpointManager:
         return self.save_dir / f"ckpt_{iteration:06d}.pt"
 
     def _write(self, trainer, config: dict, *names: Path) -> None:
+        self.remove_temporaries()
         buffer = io.BytesIO()
         torch.save(make_payload(trainer, config), buffer)
         for name in names:

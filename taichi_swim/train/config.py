@@ -19,6 +19,7 @@ import argparse
 import dataclasses
 import json
 import os
+import sys
 import tomllib
 import types
 import typing
@@ -319,13 +320,25 @@ def parse_args(argv=None) -> TrainConfig:
     launch = _launch_options(argv)
     file_values = read_config_file(launch.config) if launch.config else {}
     default = TrainConfig()
+    saved_env = None
     if launch.resume:
         save_dir = launch.save_dir or file_values.get("run", {}).get("save_dir") or RunConfig.save_dir
-        saved = load_checkpoint(CheckpointManager(save_dir).latest)["config"]
+        saved = CheckpointManager(save_dir).resumable()[1]["config"]
         default = TrainConfig.from_saved(saved, "resumed checkpoint config")
+        # the run goes on where it was read from, never where the checkpoint says it was written
+        default = dataclasses.replace(default, run=dataclasses.replace(default.run, save_dir=str(save_dir)))
+        saved_env = default.run.env_name
     if file_values:
         default = apply(default, file_values, f"config file {launch.config}")
     cfg = tyro.cli(TrainConfig, args=argv, default=default, prog="python -m taichi_swim.train")
+    given = file_values.get("run", {}).get("env_name") is not None or any(
+        a == "--env-name" or a.startswith("--env-name=") for a in (sys.argv[1:] if argv is None else argv))
+    if saved_env is not None and cfg.run.env_name == saved_env and not given:
+        from taichi_swim.envs.make import UnknownEnvError, require_registered
+        try:
+            require_registered(saved_env, "the resumed checkpoint")
+        except UnknownEnvError as exc:
+            raise ConfigError(str(exc)) from None
     return cfg.resolved()
 
 

@@ -10,7 +10,7 @@ import numpy as np
 import torch
 from gymnasium.vector import AutoresetMode
 
-from .checkpoint import load_checkpoint
+from .checkpoint import CheckpointError, load_checkpoint, load_networks
 from .episodes import EpisodeStats, sum_means, to_numpy
 from .networks import GaussianActor
 from .normalization import ObsNormalizer
@@ -91,8 +91,11 @@ def format_evaluation(result: dict) -> str:
 def load_policy(path) -> tuple[GaussianActor, ObsNormalizer, dict]:
     """Actor, observation normaliser and the run's config from a checkpoint file."""
     payload = load_checkpoint(path)
-    actor = GaussianActor(**payload["actor_kwargs"])
-    actor.load_state_dict(payload["actor"])
-    normalizer = ObsNormalizer(payload["actor_kwargs"]["obs_dim"])
-    normalizer.load_state_dict(payload["obs_normalizer"])
+    actor, _ = load_networks(payload, f"checkpoint {path}")
+    normalizer = ObsNormalizer(actor.init_kwargs["obs_dim"])
+    try:
+        normalizer.load_state_dict(payload["obs_normalizer"])
+    except (TypeError, ValueError, RuntimeError, KeyError) as exc:
+        raise CheckpointError(f"checkpoint {path}: its observation normaliser does not fit the actor's "
+                              f"observation size {actor.init_kwargs['obs_dim']}: {type(exc).__name__}") from None
     return actor, normalizer, payload["config"]

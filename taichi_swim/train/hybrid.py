@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import torch
 
-from .ppo import PPO, PPOConfig, require
+from .ppo import PPO, PPOConfig, require, require_finite
 from .shac import SHAC, SHACConfig
 
 
@@ -38,6 +38,8 @@ class HybridConfig:
     """start PPO from SHAC's critic (PPO's reward normalisation is then off)"""
 
     def __post_init__(self):
+        require_finite(self)
+        require("handover_log_std", self.handover_log_std, abs(self.handover_log_std) <= 20, "must be in [-20, 20]")
         require("pretrain_steps", self.pretrain_steps, self.pretrain_steps >= 0, "must be >= 0")
         require("pretrain_lr_decay_fraction", self.pretrain_lr_decay_fraction,
                 0 < self.pretrain_lr_decay_fraction <= 1, "must be in (0, 1]")

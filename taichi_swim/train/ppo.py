@@ -16,6 +16,9 @@ the policy (``rollout.WorkerRollouts``), by default while the parent updates on 
 """
 from __future__ import annotations
 
+import dataclasses
+import logging
+import math
 import time
 from dataclasses import dataclass
 
@@ -27,8 +30,10 @@ from .episodes import EpisodeStats, episode_metrics, sum_means, to_numpy
 from .losses import approx_kl, compute_gae, ppo_policy_loss, ppo_value_loss
 from .networks import Critic, GaussianActor
 from .normalization import ObsNormalizer, RewardNormalizer
-from .rollout import WorkerRollouts, get_autoreset_mode, successor_obs
+from .rollout import WorkerRollouts, count_blown_up, count_nonfinite, get_autoreset_mode, successor_obs
 from .trainer import Trainer
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -91,10 +96,13 @@ class PPOConfig:
     """seed of torch and of the env resets"""
 
     def __post_init__(self):
+        require_finite(self)
         for name in ("num_steps", "num_envs", "num_env_steps", "ppo_epoch", "num_mini_batch"):
             require(name, getattr(self, name), getattr(self, name) > 0, "must be a positive integer")
         for name in ("lr", "clip_param", "max_grad_norm", "adam_eps"):
             require(name, getattr(self, name), getattr(self, name) > 0, "must be > 0")
+        require("clip_param", self.clip_param, self.clip_param <= 1, "must be in (0, 1]")
+        require("log_std_init", self.log_std_init, abs(self.log_std_init) <= 20, "must be in [-20, 20]")
         require("target_kl", self.target_kl, self.target_kl is None or self.target_kl > 0, "must be > 0 or unset")
         for name in ("entropy_coef", "value_loss_coef"):
             require(name, getattr(self, name), getattr(self, name) >= 0, "must be >= 0")
@@ -108,6 +116,17 @@ class PPOConfig:
 def require(name: str, value, ok: bool, what: str) -> None:
     if not ok:
         raise ValueError(f"{name} {what}, got {value!r}")
+
+
+def require_finite(cfg) -> None:
+    """ValueError naming the first float setting of the dataclass ``cfg`` (or entry of a tuple of floats) that is
+    NaN or infinite."""
+    for f in dataclasses.fields(cfg):
+        value = getattr(cfg, f.name)
+        values = value if isinstance(value, (tuple, list)) else (value,)
+        for v in values:
+            if isinstance(v, float) and not math.isfinite(v):
+                raise ValueError(f"{f.name} must be finite, got {value!r}")
 
 
 # ------------------------------------------------------------------------------------------------------ agent
@@ -151,6 +170,7 @@ class PPO(Trainer):
         self.rollouts = WorkerRollouts(env.unwrapped, cfg.num_steps, cfg.seed) if in_workers else None
         self.start_step = self.global_step = int(start_step)
         self.iteration = int(start_iteration)
+        self.skipped_batches = self.skipped_minibatches = 0     # refused for NaN/inf (metrics skipped_*)
         self.reset_env(cfg.seed)
 
     def reset_env(self, seed: int | None) -> None:
@@ -193,6 +213,7 @@ class PPO(Trainer):
                    rewards=torch.zeros(T, N, dtype=torch.float64),
                    terminations=torch.zeros(T, N, dtype=torch.bool), dones=torch.zeros(T, N, dtype=torch.bool),
                    valid=torch.ones(T, N, dtype=torch.bool))
+        nonfinite = blown_up = 0
         for t in range(T):
             if self.update_obs_normalizer:
                 self.obs_normalizer.update(self._obs)
@@ -207,8 +228,11 @@ class PPO(Trainer):
             reward = to_numpy(reward).astype(np.float64).reshape(N)
             term, trunc = to_numpy(term).astype(bool).reshape(N), to_numpy(trunc).astype(bool).reshape(N)
             valid = ~self._pending_reset
+            succ = successor_obs(next_obs, info, term | trunc, self.mode)
+            nonfinite += count_nonfinite(next_obs, succ, reward)
+            blown_up += count_blown_up(info)
             done = self._episodes.update(reward, term, trunc, info, valid)
-            succ = torch.as_tensor(successor_obs(next_obs, info, done, self.mode))
+            succ = torch.as_tensor(succ)
             buf["obs"][t], buf["next_obs"][t] = obs_n, self.obs_normalizer(succ)
             buf["actions"][t], buf["logp"][t], buf["rewards"][t] = action, logp, torch.as_tensor(reward)
             buf["terminations"][t], buf["dones"][t] = torch.as_tensor(term & valid), torch.as_tensor(done)
@@ -217,7 +241,8 @@ class PPO(Trainer):
                 self._pending_reset = done
             self._obs = torch.as_tensor(next_obs)
         returns, lengths, terms = self._episodes.pop()
-        return dict(buf, episode_returns=returns, episode_lengths=lengths, reward_terms=terms)
+        return dict(buf, episode_returns=returns, episode_lengths=lengths, reward_terms=terms, nonfinite=nonfinite,
+                    blown_up=blown_up)
 
     def _collect_in_workers(self) -> dict:
         """``_collect_here``'s output from a rollout the env workers collected (``WorkerRollouts``).
@@ -229,14 +254,14 @@ class PPO(Trainer):
         raw = self.rollouts.wait()
         behaviour = raw.pop("behaviour_normalizer")
         obs, next_obs = torch.as_tensor(raw["obs"]), torch.as_tensor(raw["next_obs"])
-        if self.update_obs_normalizer:
+        if self.update_obs_normalizer and not raw["nonfinite"]:
             self.obs_normalizer.update(obs.reshape(-1, obs.shape[-1]))
         if self.cfg.overlap_rollout and self.global_step + obs.shape[0] * obs.shape[1] < self.end_step:
             self.rollouts.start(self.actor, self.obs_normalizer)
         out = {k: torch.as_tensor(v) for k, v in raw.items() if isinstance(v, np.ndarray)}
         out.update(obs=behaviour(obs), next_obs=behaviour(next_obs), valid=torch.ones_like(out["dones"]),
                    episode_returns=raw["episode_returns"], episode_lengths=raw["episode_lengths"],
-                   reward_terms=raw["reward_terms"])
+                   reward_terms=raw["reward_terms"], nonfinite=raw["nonfinite"], blown_up=raw["blown_up"])
         return out
 
     def update(self, buf: dict) -> dict:
@@ -267,7 +292,10 @@ class PPO(Trainer):
                 self.optimizer.zero_grad()
                 loss.backward()
                 grad_norm = torch.nn.utils.clip_grad_norm_(params, cfg.max_grad_norm)
-                self.optimizer.step()
+                if torch.isfinite(grad_norm) and torch.isfinite(loss):
+                    self.optimizer.step()
+                else:               # a NaN or inf never reaches the weights (nor Adam's moments)
+                    self.skipped_minibatches += 1
                 with torch.no_grad():
                     log_ratio = new_logp - old_logp
                     ratio = log_ratio.exp()
@@ -291,14 +319,25 @@ class PPO(Trainer):
         for group in self.optimizer.param_groups:
             group["lr"] = lr
         buf = self.collect_rollout()
-        stats = self.update(buf)
+        skipped = self.skipped_minibatches
+        if buf["nonfinite"] or not all(bool(torch.isfinite(buf[k]).all()) for k in ("obs", "next_obs", "rewards")):
+            self.skipped_batches += 1           # refused: nothing of it reaches the weights
+            stats = {}
+        else:
+            stats = self.update(buf)
         steps = self.cfg.num_steps * self.num_envs
         self.global_step += steps
         self.iteration += 1
         metrics = dict(algo=self.algo, iteration=self.iteration, env_steps=self.global_step,
                        fps=steps / (time.perf_counter() - t0), lr=lr,
                        **episode_metrics(buf["episode_returns"], buf["episode_lengths"]),
-                       action_std=self.actor.log_std.exp().mean().item(), **stats)
+                       action_std=self.actor.log_std.exp().mean().item(), **stats,
+                       blown_up_resets=buf["blown_up"], nonfinite_transitions=buf["nonfinite"],
+                       skipped_batches=self.skipped_batches,
+                       skipped_minibatches=self.skipped_minibatches - skipped)
+        if buf["nonfinite"]:
+            log.warning("ppo iteration %d: refused the rollout: %d transitions with NaN or inf (skipped batches: %d)",
+                        self.iteration, buf["nonfinite"], self.skipped_batches)
         metrics.update(buf["reward_terms"])
         return metrics
 

@@ -45,6 +45,22 @@ def successor_obs(next_obs: np.ndarray, info: dict, dones: np.ndarray, mode: Aut
     return out
 
 
+def count_nonfinite(obs: np.ndarray, next_obs: np.ndarray, reward: np.ndarray) -> int:
+    """Transitions (envs) of one vector step with a NaN or inf in the observation, successor or reward; those
+    entries are zeroed in place (a policy never sees them; the rollout holding them is refused by the update)."""
+    bad = ~np.isfinite(obs).all(axis=1) | ~np.isfinite(next_obs).all(axis=1) | ~np.isfinite(reward)
+    if bad.any():
+        for x in (obs, next_obs, reward):
+            x[bad] = 0.0
+    return int(bad.sum())
+
+
+def count_blown_up(info: dict) -> int:
+    """Envs that the env reset for a blown-up simulation in this step (``info["blown_up"]``)."""
+    flags = info.get("blown_up")
+    return 0 if flags is None else int(np.asarray(to_numpy(flags), dtype=bool).sum())
+
+
 # ------------------------------------------------------------------------------------ rollouts inside workers
 ROLLOUT_KEYS = ("obs", "next_obs", "actions", "logp", "rewards", "terminations", "dones")
 
@@ -80,6 +96,7 @@ def collect_in_worker(env, store: dict, job: dict) -> dict:
                actions=np.empty((T, n, low.shape[0]), np.float32), logp=np.empty((T, n), np.float32),
                rewards=np.empty((T, n)), terminations=np.empty((T, n), bool), dones=np.empty((T, n), bool))
     episodes = store["episodes"]
+    nonfinite = blown_up = 0
     for t in range(T):
         with torch.no_grad():
             dist = actor.distribution(normalizer(obs))
@@ -90,14 +107,18 @@ def collect_in_worker(env, store: dict, job: dict) -> dict:
         reward = to_numpy(reward).astype(np.float64).reshape(n)
         term, trunc = to_numpy(term).astype(bool).reshape(n), to_numpy(trunc).astype(bool).reshape(n)
         done = term | trunc
-        out["obs"][t], out["next_obs"][t] = obs.numpy(), successor_obs(next_obs, info, done, mode)
+        succ = successor_obs(next_obs, info, done, mode)
+        nonfinite += count_nonfinite(next_obs, succ, reward)
+        blown_up += count_blown_up(info)
+        out["obs"][t], out["next_obs"][t] = obs.numpy(), succ
         out["actions"][t], out["logp"][t] = action.numpy(), logp.numpy()
         out["rewards"][t], out["terminations"][t], out["dones"][t] = reward, term, done
         episodes.update(reward, term, trunc, info)
         obs = torch.as_tensor(next_obs)
     store["obs"] = obs
     returns, lengths, terms = episodes.pop()
-    out.update(episode_returns=returns, episode_lengths=lengths, reward_terms=terms)
+    out.update(episode_returns=returns, episode_lengths=lengths, reward_terms=terms, nonfinite=nonfinite,
+               blown_up=blown_up)
     return out
 
 
@@ -142,6 +163,8 @@ class WorkerRollouts:
         out["episode_returns"] = [r for p in parts for r in p["episode_returns"]]
         out["episode_lengths"] = [n for p in parts for n in p["episode_lengths"]]
         out["reward_terms"] = merged_sums(p["reward_terms"] for p in parts)
+        out["nonfinite"] = sum(p["nonfinite"] for p in parts)
+        out["blown_up"] = sum(p["blown_up"] for p in parts)
         out["behaviour_normalizer"] = self._behaviour_normalizer
         return out
 

@@ -4,22 +4,29 @@
 arguments; ``--help`` lists every setting). Writes to ``--save-dir``: ``ckpt_{iter:06d}.pt``, ``latest.pt``,
 ``final.pt``, ``console_output.log``, ``progress.csv``, ``tb/`` and ``learning_curve.png``; ends with a
 deterministic evaluation of the final policy. Ctrl-C or SIGTERM stops it at the end of the current iteration with
-a checkpoint (``latest.pt``, for ``--resume``; a second one stops at once) and exit status 130 or 143.
+a checkpoint (``latest.pt``, for ``--resume``; a second one stops at once) and exit status 130 or 143. An env
+worker that dies or hangs stops it with a checkpoint of the last finished iteration, a message saying how to
+resume, and exit status 1. ``--resume`` refuses (exit 2, before any env worker starts) a checkpoint of another
+algorithm, env, env count, network or observation size, and falls back to the newest intact ``ckpt_*.pt`` when
+``latest.pt`` is damaged.
 """
 from __future__ import annotations
 
 import logging
+import random
 import signal
 import sys
 import threading
 from pathlib import Path
 
+import numpy as np
 import torch
 
-from taichi_swim.envs.make import UnknownEnvError, make_env
+from taichi_swim.envs.make import UnknownEnvError, make_env, space_sizes
+from taichi_swim.envs.processes import WorkerError
 from taichi_swim.train.evaluation import evaluate_policy, format_evaluation, numpy_policy
 
-from .checkpoint import CheckpointError, CheckpointManager, load_checkpoint, set_rng_state
+from .checkpoint import CheckpointError, CheckpointManager, load_networks, set_rng_state
 from .config import ConfigError, TrainConfig, init_taichi, parse_args
 from .hybrid import Hybrid
 from .logging_utils import RunLogger
@@ -104,6 +111,13 @@ class TrainingStopped(Exception):
         self.signum = signum
 
 
+class TrainingFailed(Exception):
+    """Env workers failed (``WorkerError``) after ``latest.pt`` was saved from the last finished iteration."""
+
+    def __init__(self, message: str, path: Path):
+        super().__init__(f"{message}; saved {path}; continue with --resume")
+
+
 def train(cfg: TrainConfig) -> dict:
     """Run training as configured (``cfg`` resolved, as ``parse_args`` returns it); returns the final deterministic
     evaluation (empty if ``eval_episodes`` is 0).
@@ -115,25 +129,90 @@ def train(cfg: TrainConfig) -> dict:
     init_taichi(run.precision, run.threads, default_threads=None if run.algo == "ppo" else 1)
     num_envs = cfg.hybrid.pretrain_num_envs if run.algo == "hybrid" else None
     # the hybrid's PPO phase gets an env of its own only if it has another number of envs (build_trainer)
+    check_save_dir(run.save_dir)
+    try:
+        sizes = space_sizes(run.env_name, run.env_kwargs)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    resume = None
+    if cfg.resume:                                  # checked before any env worker starts
+        resume = CheckpointManager(run.save_dir).resumable()
+        check_resumable(cfg, *resume[:2], sizes)
+    seed_everything(run.seed)
     try:
         env = make_env(run.env_name, num_envs or run.num_envs, run.env_kwargs, workers=run.env_workers)
     except UnknownEnvError as exc:
         raise ConfigError(str(exc)) from exc
     try:
-        return _train(cfg, env)
+        return _train(cfg, env, resume)
     finally:
         env.close()
 
 
-def _train(cfg: TrainConfig, env) -> dict:
+def check_save_dir(save_dir) -> None:
+    """``ConfigError`` if ``save_dir`` or one of its parents is an existing file (nothing is created here)."""
+    path = Path(save_dir)
+    for p in (path, *path.parents):
+        if p.exists():
+            if not p.is_dir():
+                raise ConfigError(f"save_dir: {p} is a file, not a directory (save_dir is {save_dir})")
+            return
+
+
+def seed_everything(seed: int) -> None:
+    """Seed torch's, numpy's and python's global generators (a run's checkpoints then repeat bit for bit)."""
+    torch.manual_seed(seed)
+    np.random.seed(seed % 2**32)
+    random.seed(seed)
+
+
+def check_resumable(cfg: TrainConfig, path: Path, payload: dict, sizes: tuple[int, int] | None) -> None:
+    """``ConfigError`` if the checkpoint at ``path`` cannot continue this run: another algorithm, env, env count,
+    network shape or (``sizes``, when known without building the env) observation or action size;
+    ``CheckpointError`` if its weights do not fit its own network kwargs."""
+    run = cfg.run
+    saved = payload["config"].get("run", {}) if isinstance(payload["config"], dict) else {}
+    saved_hybrid = payload["config"].get("hybrid", {}) if isinstance(payload["config"], dict) else {}
+    problems = []
+    if payload["algo"] != run.algo:
+        problems.append(f"it is of algo {payload['algo']!r}, this run is {run.algo!r}")
+    for key, now in (("env_name", run.env_name), ("num_envs", run.num_envs)):
+        if saved.get(key) != now:
+            problems.append(f"its {key} is {saved.get(key)!r}, this run's is {now!r}")
+    if run.algo == "hybrid" and saved_hybrid.get("pretrain_num_envs") != cfg.hybrid.pretrain_num_envs:
+        problems.append(f"its hybrid.pretrain_num_envs is {saved_hybrid.get('pretrain_num_envs')!r}, this run's "
+                        f"is {cfg.hybrid.pretrain_num_envs!r}")
+    actor, _ = load_networks(payload, f"checkpoint {path}")
+    kwargs = actor.init_kwargs
+    if list(kwargs["hidden_sizes"]) != list(run.hidden_sizes) or kwargs["activation"] != run.activation:
+        problems.append(f"its networks are {kwargs['hidden_sizes']} {kwargs['activation']}, this run's are "
+                        f"{list(run.hidden_sizes)} {run.activation}")
+    if sizes is not None and (kwargs["obs_dim"], kwargs["act_dim"]) != tuple(sizes):
+        problems.append(f"its observation/action sizes are {kwargs['obs_dim']}/{kwargs['act_dim']}, this run's env "
+                        f"has {sizes[0]}/{sizes[1]}")
+    if problems:
+        raise ConfigError(f"--resume: checkpoint {path} does not fit this run: {'; '.join(problems)}")
+
+
+def _train(cfg: TrainConfig, env, resume=None) -> dict:
     run = cfg.run
     trainer = build_trainer(cfg, env)
     ckpts = CheckpointManager(run.save_dir)
     saved_config = cfg.sections()
     resumed_from = None
-    if cfg.resume:
-        payload = load_checkpoint(ckpts.latest)
-        trainer.load_state_dict(payload["trainer"])
+    if resume is not None:
+        path, payload, note = resume
+        obs_dim = int(np.prod(env.single_observation_space.shape))
+        act_dim = int(np.prod(env.single_action_space.shape))
+        if (payload["actor_kwargs"]["obs_dim"], payload["actor_kwargs"]["act_dim"]) != (obs_dim, act_dim):
+            raise ConfigError(f"--resume: checkpoint {path} does not fit this run: its observation/action sizes are "
+                              f"{payload['actor_kwargs']['obs_dim']}/{payload['actor_kwargs']['act_dim']}, the env "
+                              f"has {obs_dim}/{act_dim}")
+        try:
+            trainer.load_state_dict(payload["trainer"])
+        except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+            raise CheckpointError(f"checkpoint {path}: its trainer state does not load into this run's "
+                                  f"{run.algo} trainer: {type(exc).__name__}: {str(exc).splitlines()[0]}") from None
         set_rng_state(payload["rng"])
         resumed_from = trainer.global_step
     with RunLogger(run.save_dir, run.num_env_steps, start_step=resumed_from or 0, log_interval=run.log_interval,
@@ -144,7 +223,9 @@ def _train(cfg: TrainConfig, env) -> dict:
                      f"({run.env_workers} env worker{'s' if run.env_workers > 1 else ''}) | "
                      f"num_env_steps {run.num_env_steps} | save_dir {run.save_dir}")
         if resumed_from is not None:
-            logger.print(f"resumed from {ckpts.latest} at step {trainer.global_step}, iteration {trainer.iteration}")
+            if resume[2]:
+                logger.print(f"warning: {resume[2]}")
+            logger.print(f"resumed from {resume[0]} at step {trainer.global_step}, iteration {trainer.iteration}")
 
         def callback(_phase_trainer, metrics):
             logger.log(metrics)
@@ -165,6 +246,13 @@ def _train(cfg: TrainConfig, env) -> dict:
             logger.print(str(exc))
             logger.print(f"learning curve: {logger.plot()}")
             raise
+        except WorkerError as exc:      # the trainer holds the last finished iteration: keep it
+            path = ckpts.save(trainer, saved_config)
+            logger.print(f"error: {exc}")
+            logger.print(f"saved {path} and {ckpts.latest.name} at step {trainer.global_step} (iteration "
+                         f"{trainer.iteration}); continue with: python -m taichi_swim.train --resume --save-dir "
+                         f"{run.save_dir}")
+            raise TrainingFailed(str(exc), ckpts.latest) from exc
         finally:
             if isinstance(trainer, Hybrid):
                 trainer.close()
@@ -190,4 +278,7 @@ def main(argv=None) -> int:
         return 2
     except TrainingStopped as exc:
         return 128 + exc.signum
+    except TrainingFailed as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
     return 0

@@ -19,6 +19,7 @@ block's observations.
 from __future__ import annotations
 
 import copy
+import logging
 import pickle
 import time
 from dataclasses import dataclass
@@ -32,9 +33,11 @@ from .episodes import EpisodeStats, add_sums, episode_metrics, info_sums, merged
 from .losses import lambda_returns, shac_actor_loss, shac_critic_loss
 from .networks import Critic, GaussianActor
 from .normalization import ObsNormalizer
-from .ppo import require
-from .rollout import WORKER_SEED_STRIDE
+from .ppo import require, require_finite
+from .rollout import WORKER_SEED_STRIDE, count_blown_up
 from .trainer import Trainer
+
+log = logging.getLogger(__name__)
 
 
 @runtime_checkable
@@ -120,6 +123,7 @@ class SHACConfig:
     """seed of torch and of the env resets"""
 
     def __post_init__(self):
+        require_finite(self)
         for name in ("horizon", "num_envs", "num_env_steps", "critic_iterations", "critic_num_mini_batch"):
             require(name, getattr(self, name), getattr(self, name) > 0, "must be a positive integer")
         require("critic_warmup_iterations", self.critic_warmup_iterations, self.critic_warmup_iterations >= 0,
@@ -219,7 +223,8 @@ def shac_window_in_worker(env, store: dict, job: dict) -> dict:
     store["shac_obs"] = roll["last_obs"].detach()
     out = {k: roll[k].numpy() for k in WINDOW_KEYS}
     out.update(grads=[(torch.zeros_like(p) if g is None else g).numpy() for p, g in zip(params, grads)],
-               actor_loss=loss.item(), reward_terms=window_reward_terms(roll["infos"], env.num_envs))
+               actor_loss=loss.item(), reward_terms=window_reward_terms(roll["infos"], env.num_envs),
+               blown_up=sum(count_blown_up(info) for info in roll["infos"]))
     return out
 
 
@@ -247,6 +252,7 @@ class SHAC(Trainer):
                                                  fused=True)
         self.start_step = self.global_step = 0
         self.iteration = 0
+        self.skipped_batches = 0        # windows refused for NaN/inf (metric skipped_batches)
         self.reset_env(cfg.seed)
 
     def reset_env(self, seed: int | None) -> None:
@@ -290,13 +296,25 @@ class SHAC(Trainer):
                 group["lr"] = lr * frac
         terminal_value = cfg.terminal_value and self.iteration >= cfg.critic_warmup_iterations
         self.actor_optimizer.zero_grad()
+        normalizer_before = copy.deepcopy(self.obs_normalizer.state_dict())
         roll = self._window_in_workers(terminal_value) if self.in_workers else self._window(terminal_value)
         grad_norm = float(torch.nn.utils.clip_grad_norm_(self.actor.parameters(), cfg.actor_max_grad_norm))
-        if np.isfinite(grad_norm):
-            self.actor_optimizer.step()
         targets = lambda_returns(roll["rewards"], roll["next_values"], roll["terminations"], roll["dones"],
                                  cfg.gamma, cfg.gae_lambda)
-        critic_loss = self._train_critic(roll["obs"], targets)
+        finite = np.isfinite(grad_norm) and np.isfinite(roll["actor_loss"]) and all(
+            bool(torch.isfinite(x).all()) for x in (roll["raw_obs"], roll["rewards"], targets))
+        if finite:
+            self.actor_optimizer.step()
+            critic_loss = self._train_critic(roll["obs"], targets)
+        else:   # refused: the window's NaN/inf reaches neither the networks nor the normaliser; envs start afresh
+            self.skipped_batches += 1
+            self.actor_optimizer.zero_grad()
+            self.obs_normalizer.load_state_dict(normalizer_before)
+            critic_loss = float("nan")
+            log.warning("shac iteration %d: refused the window: NaN or inf in its observations, rewards or "
+                        "gradient (skipped batches: %d)", self.iteration + 1, self.skipped_batches)
+            roll = dict(roll, rewards=torch.nan_to_num(roll["rewards"], nan=0.0, posinf=0.0, neginf=0.0))
+            self.reset_env(cfg.seed + self.global_step)
 
         for reward, done in zip(roll["rewards"], roll["dones"]):
             self._episodes.update(reward, done)
@@ -307,7 +325,8 @@ class SHAC(Trainer):
         metrics = dict(algo=self.algo, iteration=self.iteration, env_steps=self.global_step,
                        fps=steps / (time.perf_counter() - t0), lr=cfg.actor_lr * frac,
                        **episode_metrics(returns, lengths), actor_loss=roll["actor_loss"], critic_loss=critic_loss,
-                       actor_grad_norm=grad_norm, target_value_mean=targets.mean().item())
+                       actor_grad_norm=grad_norm, target_value_mean=targets.mean().item(),
+                       blown_up_resets=roll["blown_up"], skipped_batches=self.skipped_batches)
         metrics.update(sum_means(roll["reward_terms"]))
         return metrics
 
@@ -320,7 +339,8 @@ class SHAC(Trainer):
         self.env.detach()
         self._obs = roll["last_obs"].detach()
         return dict({k: roll[k] for k in WINDOW_KEYS}, actor_loss=roll["actor_loss"].item(),
-                    reward_terms=window_reward_terms(roll["infos"], self.num_envs))
+                    reward_terms=window_reward_terms(roll["infos"], self.num_envs),
+                    blown_up=sum(count_blown_up(info) for info in roll["infos"]))
 
     def _window_in_workers(self, terminal_value: bool) -> dict:
         """One window in the env workers (``shac_window_in_worker``): their gradient shares summed into ``.grad``,
@@ -340,4 +360,5 @@ class SHAC(Trainer):
         for i, param in enumerate(self.actor.parameters()):
             param.grad = torch.from_numpy(np.sum([p["grads"][i] for p in parts], axis=0))
         return dict(roll, actor_loss=sum(p["actor_loss"] for p in parts),
-                    reward_terms=merged_sums(p["reward_terms"] for p in parts))
+                    reward_terms=merged_sums(p["reward_terms"] for p in parts),
+                    blown_up=sum(p["blown_up"] for p in parts))

@@ -1,0 +1,100 @@
+"""Faults in the humanoid envs: blown-up states during a real PPO run, env workers that die or hang."""
+import csv
+import os
+import signal
+import time
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import taichi_swim
+from taichi_swim.envs import SwimVectorEnv
+from taichi_swim.envs.processes import CLOSE_GRACE, ProcessVectorEnv, WorkerError
+from taichi_swim.train.logging_utils import RunLogger
+from taichi_swim.train.ppo import PPO, PPOConfig
+
+torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def f64():
+    taichi_swim.init(precision="float64")
+
+
+class InjectFaults(gym.vector.VectorWrapper):
+    """Before every step, puts a NaN velocity, a 1e30 coordinate and a NaN water cell into three random envs."""
+
+    def __init__(self, env, seed=0):
+        super().__init__(env)
+        self.rng = np.random.default_rng(seed)
+        self.injected = 0
+
+    def step(self, actions):
+        state = self.env.state
+        nan_qd, huge_q, nan_water = self.rng.choice(self.env.num_envs, 3, replace=False)
+        state.qd[nan_qd, self.rng.integers(state.qd.shape[1])] = float("nan")
+        state.q[huge_q, self.rng.integers(3)] = 1e30
+        state.water_eta[nan_water, self.rng.integers(state.water_eta.shape[1]), 5] = float("nan")
+        self.injected += 3
+        return self.env.step(actions)
+
+
+def test_ppo_on_64_grid_water_envs_with_injected_blow_ups_keeps_finite_weights_and_logs_the_resets(tmp_path):
+    env = InjectFaults(SwimVectorEnv(64, water="grid", episode_length=50))
+    cfg = PPOConfig(num_envs=64, num_steps=4, num_mini_batch=4, ppo_epoch=2, num_env_steps=3 * 64 * 4)
+    ppo = PPO(env, cfg)
+    with RunLogger(tmp_path, cfg.num_env_steps, progress=False, tensorboard=False) as logger:
+        ppo.learn(lambda _trainer, metrics: logger.log(metrics))
+    env.close()
+    with open(tmp_path / "progress.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 3 and sum(int(r["blown_up_resets"]) for r in rows) == env.injected == 36
+    assert all(int(r["skipped_batches"]) == 0 and np.isfinite(float(r["policy_loss"])) for r in rows)
+    for module in (ppo.actor, ppo.critic, ppo.obs_normalizer):
+        assert all(bool(torch.isfinite(p).all()) for p in module.parameters())
+    assert all(bool(torch.isfinite(b).all()) for b in ppo.obs_normalizer.buffers())
+
+
+def _reaped(proc) -> bool:
+    return proc.exitcode is not None and not os.path.exists(f"/proc/{proc.pid}")
+
+
+def _workers(env):
+    return list(env._procs)
+
+
+def test_a_killed_worker_is_named_with_its_envs_and_close_reaps_every_worker():
+    env = ProcessVectorEnv(3, workers=2, water="flat")
+    env.reset(seed=0)
+    procs = _workers(env)
+    os.kill(procs[1].pid, signal.SIGKILL)              # killed while idle
+    with pytest.raises(WorkerError, match=r"env worker 1 of 2 \(pid \d+, envs 2\.\.2\) died: it was killed by SIGKILL"):
+        env.reset(seed=1)
+    with pytest.raises(WorkerError, match="unusable.*env worker 1"):      # and it stays an error, not a hang
+        env.step(np.zeros((3, 23)))
+    t0 = time.monotonic()
+    env.close()
+    assert time.monotonic() - t0 < CLOSE_GRACE + 10
+    assert all(_reaped(p) for p in procs)
+
+
+def test_a_stopped_worker_times_out_naming_it_and_close_does_not_block():
+    env = ProcessVectorEnv(3, workers=2, water="flat", worker_timeout=3.0)
+    env.reset(seed=0)
+    procs = _workers(env)
+    os.kill(procs[0].pid, signal.SIGSTOP)              # hung
+    try:
+        t0 = time.monotonic()
+        with pytest.raises(WorkerError, match=r"env worker 0 of 2 \(pid \d+, envs 0\.\.1\): no answer within 3 s"):
+            env.reset(seed=1)
+        assert time.monotonic() - t0 < 15
+        t0 = time.monotonic()
+        env.close()
+        assert time.monotonic() - t0 < CLOSE_GRACE + 10
+        assert all(_reaped(p) for p in procs)
+    finally:
+        for p in procs:
+            if p.exitcode is None:
+                os.kill(p.pid, signal.SIGKILL)
