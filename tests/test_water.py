@@ -7,7 +7,7 @@ import pytest
 import taichi as ti
 
 from taichi_swim import runtime
-from taichi_swim.kernels.water import WaterConfig, WaterGrid
+from taichi_swim.kernels.water import ASSIGNMENT_WATER, WaterConfig, WaterGrid
 
 DT = 1.0 / 480.0
 G, H, RHO = 9.81, 2.0, 1010.0
@@ -635,3 +635,45 @@ def test_box_wrench_gradient_matches_finite_differences(probes):
     assert np.abs(fd).min() > 50.0                        # every box cuts the surface
     np.testing.assert_allclose(grad_z, fd, rtol=1e-6)
     w.reset()
+
+
+def handout_forces(c, rot, half, v, om, org, surface=H, c_drag=300.0):
+    """The course handout's fluid forces on one box, by its formulas: buoyancy rho g V f and the faces' linear drag
+    -c A_k f (n_k . v)+ v / |v|, from the centre's velocity v (v_org + om x (c - org)), both at the centre; f is the
+    fraction of the box's vertical span [z - e, z + e], e = sum_k |R_zk| h_k, below the surface. Returns (force,
+    torque about org)."""
+    v = np.asarray(v) + np.cross(om, np.asarray(c) - org)
+    e = np.abs(rot[2]) @ half
+    f = min(max((surface - (c[2] - e)) / (2 * e), 0.0), 1.0)
+    force = np.array([0.0, 0.0, RHO * G * 8 * np.prod(half) * f])
+    speed = np.linalg.norm(v)
+    for k in range(3):
+        area = 4 * half[(k + 1) % 3] * half[(k + 2) % 3]
+        force -= c_drag * area * f * abs(rot[:, k] @ v) / speed * np.asarray(v)
+    return force, np.cross(np.asarray(c) - org, force)
+
+
+def test_assignment_mode_is_the_handouts_formulas():
+    probe = Probe(grid(water(mode="flat", **ASSIGNMENT_WATER), 1, 2))
+    flat = Probe(grid(water(mode="flat"), 1, 2))
+    rng = np.random.default_rng(22)
+    rot = np.array([rot_x(0.4), random_rotations(rng, 1)[0], np.eye(3), rot_x(-1.1)])
+    half = np.array([[0.1, 0.15, 0.2], [0.05, 0.2, 0.08], [0.1, 0.1, 0.3], [0.04, 0.25, 0.06]])
+    c = np.array([[0.5, -1.0, 1.95], [0.0, 0.0, 2.03], [1.0, 2.0, 1.0], [-2.0, 0.0, 2.5]])   # part, part, all, none
+    v = np.array([[0.3, -0.2, 0.5], [-1.0, 0.4, 0.1], [0.0, 0.7, -0.2], [1.0, 1.0, 1.0]])
+    om = np.array([[1.0, 2.0, -3.0], [0.0, -4.0, 1.0], [5.0, 0.0, 0.0], [1.0, 1.0, 1.0]])
+    org = c + np.array([[0.1, -0.2, 0.3], [0.2, 0.0, -0.1], [0.0, 0.1, 0.0], [0.0, 0.0, 0.1]])
+    got_f, got_t = probe(c, rot=rot, half=half, v=v, om=om, org=org)
+    for b in range(4):
+        want_f, want_t = handout_forces(c[b], rot[b], half[b], v[b], om[b], org[b])
+        np.testing.assert_allclose(got_f[b], want_f, rtol=1e-8, atol=1e-10)
+        np.testing.assert_allclose(got_t[b], want_t, rtol=1e-8, atol=1e-10)
+    assert abs(got_f[0, 2]) > 10 and np.abs(got_f[3]).max() == 0.0       # in and out of the water
+    # hand-computed: an upright 0.2 x 0.3 x 0.4 m box 0.1 m deep (a quarter under), its centre moving at 1 m/s
+    # along x and spinning about it
+    f, t = probe([[0.0, 0.0, 2.1]], half=(0.1, 0.15, 0.2), v=(1.0, 0, 0), om=(0, 0, 7.0))
+    np.testing.assert_allclose(f[0], [-300 * 0.12 * 0.25, 0.0, 1010 * 9.81 * 0.024 * 0.25], rtol=1e-9)
+    np.testing.assert_allclose(t[0], [0.0, 0.0, 0.0], atol=1e-12)
+    # the default flat mode is not this model: its drag sees the spin and its buoyancy the sub-boxes' torque
+    flat_f, flat_t = flat(c, rot=rot, half=half, v=v, om=om, org=org)
+    assert np.abs(flat_f[:3] - got_f[:3]).max() > 1e-3 and np.abs(flat_t[:3] - got_t[:3]).max() > 1e-3

@@ -63,8 +63,8 @@ class WaterConfig:
     drag_fraction: str = "box"    #: wetted share of each face: "box" (the box's submerged fraction, assignment)
     #:                               or "face" (submerged fraction of the half of the box next to the face)
     buoyancy_cells: int = 2       #: sub-boxes per box axis for buoyancy (1 = the assignment's whole-box rule; 1..3)
-    smoothing: float = 1e-3       #: m, half-width of the C1 rounding of the submerged-height clamps (0 = exact);
-    #:                               the fractions are exact when every corner is > smoothing from the surface
+    smoothing: float = 1e-3       #: m, half-width of the C1 rounding of the submerged-height clamps (0 = exact)
+    drag_at: str = "faces"        #: "faces": each face's drag from its own velocity; "centre": ASSIGNMENT_WATER
     substeps: int = 1             #: water substeps per simulation step (raise if check_dt complains)
     dt: float = 1.0 / 480.0       #: s, simulation step (drag impulse deposit and CFL check)
     refresh_every: int = 5        #: water forces are recomputed every this many simulation steps, held in between
@@ -87,8 +87,8 @@ class WaterConfig:
              "buoyancy_cells", "must be an integer in 1..3")
         need(isinstance(self.substeps, (int, np.integer)) and 1 <= self.substeps <= 64, "substeps",
              "must be an integer in 1..64")
-        need(isinstance(self.refresh_every, (int, np.integer)) and self.refresh_every >= 1, "refresh_every",
-             "must be a positive integer")
+        need(isinstance(self.refresh_every, (int, np.integer)) and self.refresh_every >= 1, "refresh_every", "must be >= 1")
+        need(self.drag_at in ("faces", "centre"), "drag_at", "must be 'faces' or 'centre'")
 
     @property
     def drag_parameter(self) -> float:
@@ -687,14 +687,14 @@ class WaterGrid:
         wv = self.water_velocity(t, e, center[0], center[1])
         vc = v_origin + omega.cross(r) - ti.Vector([wv[0], wv[1], 0.0])
         axes = [ti.Vector([rot[0, k], rot[1, k], rot[2, k]]) for k in ti.static(range(3))]
-        spins = [half[k] * omega.cross(axes[k]) for k in ti.static(range(3))]      # face-centre velocity offsets
+        spins = [ti.static(self.config.drag_at == "faces") * half[k] * omega.cross(axes[k]) for k in ti.static(range(3))]
         areas = [4.0 * half[(k + 1) % 3] * half[(k + 2) % 3] for k in ti.static(range(3))]
         fm = [self._face_drag(vc, spins[k], axes[k], areas[k], -1.0,
                               self._face_fraction(dz0, m, rot, half, ext_box, frac_box, k, -1.0)) for k in ti.static(range(3))]
         fp = [self._face_drag(vc, spins[k], axes[k], areas[k], 1.0,
                               self._face_fraction(dz0, m, rot, half, ext_box, frac_box, k, 1.0)) for k in ti.static(range(3))]
         fd = fm[0] + fm[1] + fm[2] + fp[0] + fp[1] + fp[2]
-        td = [(half[k] * axes[k]).cross(fp[k] - fm[k]) for k in ti.static(range(3))]  # about the centre
+        td = [ti.static(self.config.drag_at == "faces") * (half[k] * axes[k]).cross(fp[k] - fm[k]) for k in ti.static(range(3))]
         force = fd + ti.Vector([0.0, 0.0, fb * w])
         torque = td[0] + td[1] + td[2] + r.cross(fd) + ti.Vector([arm[1], -arm[0], 0.0])
         if ti.static(deposit and self.has_grid):
@@ -741,3 +741,11 @@ class WaterGrid:
     def box_wrench_no_deposit(self, t, e, center, rot, half, v_origin, omega, origin):
         """``box_wrench`` without deposits (evaluation only)."""
         return self._wrench(t, e, center, rot, half, v_origin, omega, origin, False)
+
+
+#: ``WaterConfig(mode="flat", **ASSIGNMENT_WATER)`` is the course handout's fluid model: per box one buoyancy force
+#: rho g V f (f: the submerged fraction between the box's lowest and highest corner, clamped exactly) and one drag
+#: force, the faces' linear drag -drag_coef A f (n.v)+ v / |v| from the box centre's own velocity (``drag_at``
+#: "centre": every face moves with the centre, so a spin about the centre meets no drag), both at the box centre
+#: (their torque about the body origin is r x F). docs/physics_vs_handout.md
+ASSIGNMENT_WATER = dict(buoyancy_cells=1, drag_at="centre", smoothing=0.0)
