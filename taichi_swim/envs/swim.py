@@ -18,7 +18,7 @@ from .. import runtime
 from ..kernels import pool
 from ..kernels.articulation import SimParams
 from ..kernels.state import Control, State, place, step
-from ..kernels.water import WaterConfig
+from ..kernels.water import ASSIGNMENT_WATER, WaterConfig
 from ..model.urdf import humanoid_spec
 
 REWARD_TERMS = ("head_above_water", "head_clearance", "surface_distance", "rise", "upright", "forward_velocity",
@@ -33,7 +33,7 @@ REWARD_PRESETS = {
                   forward_velocity=0.0, joint_velocity=0.05, joint_limit=0.05, torque=0.05, alive=0.0),
     "float_sparse": dict(head_above_water=1.0, head_clearance=0.0, surface_distance=0.0, rise=0.0, upright=0.0,
                          forward_velocity=0.0, joint_velocity=0.0, joint_limit=0.0, torque=0.0, alive=0.0),
-    "forward": dict(head_above_water=0.5, head_clearance=0.0, surface_distance=0.5, rise=0.5, upright=0.1,
+    "forward": dict(head_above_water=0.5, head_clearance=0.5, surface_distance=0.5, rise=0.5, upright=0.1,
                     forward_velocity=1.0, joint_velocity=0.05, joint_limit=0.05, torque=0.05, alive=0.0),
 }
 
@@ -83,7 +83,9 @@ class SwimConfig:
     episode_length: int = 240
     """control steps per episode (then truncated)"""
     water: str = "grid"
-    """'grid' (simulated free surface) or 'flat' (the assignment's plane)"""
+    """'grid' (simulated free surface), 'flat' (still plane; per-face drag, sub-box buoyancy) or 'assignment' (the
+    handout's fluid model: still plane, one buoyancy and one drag force per box at its centre from the box's own
+    velocity; docs/physics_vs_handout.md)"""
     grid_resolution: int = 32
     """water cells per side in grid mode (32 = 0.25 m cells; the choice is measured in benchmarks/README.md)"""
     water_damping: float = 0.2
@@ -92,6 +94,9 @@ class SwimConfig:
     """linear drag coefficient [N·s/m³]"""
     mass_scale: float = 1.0
     """body weight scale (1.05 = the assignment's +5 % task)"""
+    mass_scale_range: tuple[float, float] | None = None
+    """per-episode weight scale drawn uniformly from [low, high]: the weight beyond mass_scale's is a downward
+    force at each body's centre of mass (inertia stays mass_scale's); None = off"""
     start_height: float | None = None
     """torso start height [m]; default 1.3 (float) or 1.75 (forward)"""
     reset_noise_q: float = 0.01
@@ -113,7 +118,7 @@ class SwimConfig:
                 raise ValueError(f"SwimConfig.{name} {what}, got {getattr(self, name)!r}")
         need(self.task in ("float", "forward"), "task", "must be 'float' or 'forward'")
         need(self.control_mode in ("position", "torque"), "control_mode", "must be 'position' or 'torque'")
-        need(self.water in ("grid", "flat"), "water", "must be 'grid' or 'flat'")
+        need(self.water in ("grid", "flat", "assignment"), "water", "must be 'grid', 'flat' or 'assignment'")
         for name in ("control_skip", "water_refresh", "episode_length"):
             need(isinstance(getattr(self, name), int) and getattr(self, name) >= 1, name, "must be a positive int")
         need(self.control_skip % self.water_refresh == 0, "water_refresh", "must divide control_skip")
@@ -130,6 +135,10 @@ class SwimConfig:
             isinstance(w, (int, float)) and not isinstance(w, bool) and math.isfinite(w)
             for w in self.reward_weights.values()), "reward_weights", "must map terms to finite numbers")
         need(self.invalid_action in ("raise", "zero"), "invalid_action", "must be 'raise' or 'zero'")
+        r = self.mass_scale_range
+        need(r is None or (isinstance(r, (tuple, list)) and len(r) == 2
+                           and all(isinstance(x, (int, float)) and math.isfinite(x) for x in r) and 0 < r[0] <= r[1]),
+             "mass_scale_range", "must be None or (low, high) with 0 < low <= high")
         need(self.reward_preset is None or self.reward_preset in REWARD_PRESETS, "reward_preset",
              f"must be one of {sorted(REWARD_PRESETS)}")
         unknown = set(self.reward_weights) - set(REWARD_TERMS)
@@ -194,6 +203,8 @@ class SwimVectorEnv(VectorEnv):
                  precision: str | None = None, **overrides):
         config = replace(config or SwimConfig(), **overrides)
         config.validate()
+        if config.mass_scale_range is not None:
+            config = replace(config, mass_scale_range=tuple(float(x) for x in config.mass_scale_range))
         if precision is not None:
             runtime.init(precision=precision)
         runtime.ensure_init()
@@ -206,8 +217,10 @@ class SwimVectorEnv(VectorEnv):
         self.model_spec = spec
         params = SimParams(position_control=config.control_mode == "position",
                            torque_speed_limit=config.torque_speed_limit)
-        water = WaterConfig(mode=config.water, resolution=config.grid_resolution, damping=config.water_damping,
-                            drag_coef=config.drag_coef, dt=params.dt, refresh_every=config.water_refresh)
+        water = WaterConfig(mode="flat" if config.water == "assignment" else config.water,
+                            resolution=config.grid_resolution, damping=config.water_damping,
+                            drag_coef=config.drag_coef, dt=params.dt, refresh_every=config.water_refresh,
+                            **(ASSIGNMENT_WATER if config.water == "assignment" else {}))
         self.sim = pool.acquire(spec, params, self.num_envs, config.control_skip + 1, water, owner=self)
         self._lease = self.sim._lease
         self.model, self.water = self.sim.model, self.sim.water
@@ -215,6 +228,8 @@ class SwimVectorEnv(VectorEnv):
         self.max_torque = spec.joint_max_torque[1:].astype(np.float64)
         self.lower, self.upper = spec.joint_lower[1:].astype(np.float64), spec.joint_upper[1:].astype(np.float64)
         self.effector_bodies = [spec.body_names.index(n) for n in END_EFFECTORS]
+        self._unit_mass = spec.body_mass / config.mass_scale          # (nb,) kg per unit of weight scale
+        self.episode_mass_scale = np.full(self.num_envs, config.mass_scale)   # weight scale of each env's episode
         self.obs_layout = observation_layout(self.nj, self.model.ng, self.position_mode)
         self.obs_dim = max(s.stop for s in self.obs_layout.values())
         self.state = State.reference(self.sim)
@@ -285,6 +300,20 @@ class SwimVectorEnv(VectorEnv):
         self.targets[envs] = 0.0
         self.elapsed[envs] = 0
         self.episode_return[envs] = 0.0
+        if c.mass_scale_range is not None:
+            self.episode_mass_scale[envs] = self._rng.uniform(*c.mass_scale_range, n)
+
+    def _apply_extra_weight(self, state: State) -> None:
+        """control.body_force / body_torque: the weight of (episode_mass_scale - mass_scale) of each body's mass,
+        at its centre of mass (a force at the body origin plus the torque of its arm), for ``mass_scale_range``."""
+        if self.config.mass_scale_range is None:
+            return
+        extra = (self.episode_mass_scale - self.config.mass_scale)[:, None] * self._unit_mass[None]   # (N, nb) kg
+        force = np.zeros(extra.shape + (3,))
+        force[..., 2] = extra * self.model.params.gravity[2]
+        arm = np.einsum("nbij,bj->nbi", state.body_rot.detach().numpy(), self.model_spec.body_com)
+        self.control.body_force[:] = torch.from_numpy(force)
+        self.control.body_torque[:] = torch.from_numpy(np.cross(arm, force))
 
     def _check_actions(self, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Actions (N, nj) clipped to [-1, 1], and (N,) bool: which envs had NaN/inf (zeroed or raised as
@@ -305,6 +334,7 @@ class SwimVectorEnv(VectorEnv):
             self.control.target[:] = torch.from_numpy(self.targets)
         else:
             self.control.tau[:] = torch.from_numpy(a * self.max_torque)
+        self._apply_extra_weight(self.state)
         step(self.sim, self.state, self.control, self._next, self.config.control_skip)
         self.state, self._next = self._next, self.state
         obs, reward, terminated, truncated, info = self._finish_step(self.state, torch.from_numpy(self.targets),
@@ -463,6 +493,7 @@ class SwimVectorEnv(VectorEnv):
             targets = torch.zeros_like(a)
             tau = a * torch.as_tensor(self.max_torque, dtype=sdtype)
         from ..kernels.autodiff import control_step
+        self._apply_extra_weight(self._dstate)
         control = Control(tau=tau, target=targets, body_force=self.control.body_force,
                           body_torque=self.control.body_torque)
         state = control_step(self._stepper, self._dstate, control, *self._dparams)
