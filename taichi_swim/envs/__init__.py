@@ -15,11 +15,14 @@ TASKS = {
     "taichi_swim/HumanoidSwimForward-v0": dict(task="forward"),
 }
 
-for _id, _kwargs in TASKS.items():
+# the course handout's id of the float task
+ALIASES = {"HumanoidSwimmerEnv-v1": "taichi_swim/HumanoidFloat-v0"}
+
+for _id, _kwargs in [*TASKS.items(), *((alias, TASKS[target]) for alias, target in ALIASES.items())]:
     if _id not in registry:
         register(id=_id, entry_point="taichi_swim.envs.swim:SwimEnv",
                  vector_entry_point="taichi_swim.envs.processes:make_vector_env", kwargs=_kwargs,
                  max_episode_steps=None, disable_env_checker=False)
 
 __all__ = ["SwimConfig", "SwimEnv", "SwimVectorEnv", "ProcessVectorEnv", "make_env", "make_vector_env",
-           "REWARD_PRESETS", "REWARD_TERMS", "TASKS"]
+           "REWARD_PRESETS", "REWARD_TERMS", "TASKS", "ALIASES"]

@@ -37,7 +37,14 @@ DEFAULT_ENV = "taichi_swim/HumanoidFloat-v0"
 ALGOS = ("ppo", "shac", "hybrid")
 ALGO_ALIASES = {"grad": "shac"}
 CONTROL_MODES = {1: "torque", 0: "position"}         # --using-torque-ctrl 1|0
-TORQUE_CONTROL_BY_DEFAULT = {DEFAULT_ENV}             # trained with control_mode "torque" unless set otherwise
+# the course handout's id of the float task
+ENV_ALIASES = {"HumanoidSwimmerEnv-v1": DEFAULT_ENV}
+# trained with control_mode "torque" unless set otherwise (position control cannot lift the head: docs/experiments)
+TORQUE_CONTROL_BY_DEFAULT = {DEFAULT_ENV, "taichi_swim/HumanoidSwimForward-v0"}
+# env options the command line trains with unless --env-options sets the weight (mass_scale or mass_scale_range):
+# a per-episode weight in [0.97, 1.08] of the body's, so one policy also holds the handout's +5 % weight
+# (docs/experiments/mass_scale.md); evaluate and video run at the nominal weight
+TRAINING_ENV_OPTIONS = {DEFAULT_ENV: {"mass_scale_range": [0.97, 1.08]}}
 # run-wide settings that the trainers read from their own config: TrainConfig.resolved copies them there
 RUN_WIDE = ("num_envs", "num_env_steps", "seed", "use_linear_lr_decay", "hidden_sizes", "activation")
 
@@ -72,8 +79,9 @@ class RunConfig:
     """hidden activation of the actor and critic MLPs"""
     control_mode: Annotated[Literal["torque", "position", 1, 0] | None, _alias("--using-torque-ctrl")] = None
     """torque or position control (1, 0: same); unset: torque for HumanoidFloat-v0, else the env's default"""
-    water: Literal["grid", "flat"] | None = None
-    """water model: grid (simulated height-field surface) or flat (fixed plane); unset: the env's default"""
+    water: Literal["grid", "flat", "assignment"] | None = None
+    """water model: grid (simulated height-field surface), flat (fixed plane) or assignment (fixed plane, the
+    handout's per-box forces); unset: the env's default"""
     env_options: str | None = None
     """further env constructor kwargs, a JSON object, e.g. '{"mass_scale": 1.05, "grid_resolution": 48}'"""
     save_dir: str = "trained-models"
@@ -104,7 +112,9 @@ class RunConfig:
         require("control_mode", self.control_mode, self.control_mode in (None, "torque", "position"),
                 "must be torque or position")
         require("env_name", self.env_name, bool(self.env_name), "must not be empty")
-        require("water", self.water, self.water in (None, "grid", "flat"), "must be grid or flat")
+        self.env_name = ENV_ALIASES.get(self.env_name, self.env_name)
+        require("water", self.water, self.water in (None, "grid", "flat", "assignment"),
+                "must be grid, flat or assignment")
         require("precision", self.precision, self.precision in (None, "float32", "float64"),
                 "must be float32 or float64")
         if self.env_options:
@@ -339,7 +349,19 @@ def parse_args(argv=None) -> TrainConfig:
             require_registered(saved_env, "the resumed checkpoint")
         except UnknownEnvError as exc:
             raise ConfigError(str(exc)) from None
+    if not launch.resume:       # a resumed run keeps the env options it started with
+        cfg = dataclasses.replace(cfg, run=with_training_options(cfg.run))
     return cfg.resolved()
+
+
+def with_training_options(run: RunConfig) -> RunConfig:
+    """``run`` with its env's ``TRAINING_ENV_OPTIONS`` under its ``env_options``, unless these set the weight
+    (``mass_scale`` or ``mass_scale_range``; ``{"mass_scale_range": null}`` turns the randomisation off)."""
+    extra = TRAINING_ENV_OPTIONS.get(run.env_name)
+    options = json.loads(run.env_options) if run.env_options else {}
+    if not extra or {"mass_scale", "mass_scale_range"} & set(options):
+        return run
+    return dataclasses.replace(run, env_options=json.dumps({**extra, **options}))
 
 
 def init_taichi(precision: str | None, threads: int | None = None, default_threads: int | None = None) -> None:
