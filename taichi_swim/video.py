@@ -26,7 +26,9 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
+import os
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -250,6 +252,93 @@ def record_video(env_id: str, env_kwargs: dict, policy, path) -> dict:
     return record_episode(env_id, env_kwargs, policy, path)
 
 
+# ----------------------------------------------------------------------------------------- live window
+def display_available() -> bool:
+    """Whether a window can open: on Linux and BSD a display server must be named (DISPLAY or WAYLAND_DISPLAY);
+    elsewhere a desktop is assumed."""
+    if sys.platform.startswith(("linux", "freebsd", "openbsd")):
+        return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+    return True
+
+
+class WindowClosed(Exception):
+    """The user closed the live window."""
+
+
+class LiveWindow:
+    """Frames shown as they come in a Taichi GUI window (it draws on the CPU), paced to ``fps``; the interface of
+    ``VideoRecorder`` (``add``, ``frames_written``, context manager). ``show=False`` draws without a window."""
+
+    def __init__(self, title: str, width: int, height: int, fps: float = 48.0, show: bool = True):
+        import taichi as ti
+
+        self.gui = ti.GUI(title, res=(int(width), int(height)), show_gui=show)
+        self.period, self.frames_written, self._shown_at = 1.0 / fps, 0, None
+        self.image = None
+
+    def __enter__(self) -> "LiveWindow":
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def add(self, frame) -> None:
+        if not self.gui.running:
+            raise WindowClosed
+        # frames are (H, W, 3) rows from the top; the GUI takes (W, H, 3) with y up
+        self.image = np.ascontiguousarray(np.asarray(frame)[::-1].transpose(1, 0, 2))
+        self.gui.set_image(self.image)
+        if self._shown_at is not None:
+            time.sleep(max(0.0, self.period - (time.perf_counter() - self._shown_at)))
+        self.gui.show()
+        self._shown_at = time.perf_counter()
+        self.frames_written += 1
+
+    def close(self) -> None:
+        self.gui.close()
+
+
+def show_episodes(env_id: str, env_kwargs: dict, policy, episodes: int, fallback, seed: int | None = 0,
+                  width: int = 320, height: int = 240, fps: float = 48.0, camera: str = "side", log=print,
+                  show: bool | None = None) -> dict:
+    """The handout's ``--render 1``: play ``episodes`` episodes of ``policy`` in a live window; where no display
+    exists (or the window cannot open) say so through ``log`` and write them to the video file ``fallback``.
+    ``show``: None = open a window when ``display_available()``. Returns ``record_rollout``'s result (``path`` is
+    None for the window); a window closed by the user ends the playback early."""
+    from taichi_swim.train.episodes import EpisodeStats, sum_means
+
+    reason = None
+    if show is None:
+        show = display_available()
+        if not show:
+            reason = "no display (DISPLAY and WAYLAND_DISPLAY are not set)"
+    window = None
+    if show:
+        try:
+            window = LiveWindow(f"taichi_swim: {env_id}", width, height, fps)
+        except Exception as exc:  # no usable display after all
+            reason = f"the window cannot open ({type(exc).__name__}: {exc})"
+    if window is None:
+        log(f"--render 1: {reason}; writing the episodes to {fallback} instead")
+        return record_episode(env_id, env_kwargs, policy, fallback, width=width, height=height, fps=fps,
+                              camera=camera, seed=seed, episodes=episodes)
+    env = make_video_env(env_id, env_kwargs)
+    stats = EpisodeStats(1, keys=("head_above_water",))
+    try:
+        with window:
+            for _ in _rollout(env, policy, window, None, int(episodes), _FrameSource(env.unwrapped, width, height,
+                                                                                      camera), seed, stats, False):
+                pass
+    except WindowClosed:
+        log("window closed: playback stopped")
+    finally:
+        env.close()
+    returns, lengths, sums = stats.pop()
+    return dict(path=None, frames=window.frames_written, returns=returns, lengths=lengths,
+                **{"return": float(np.mean(returns)) if returns else float("nan")},
+                head_above_water=sum_means(sums).get("head_above_water"), exported=0)
+
+
 # ----------------------------------------------------------------------------------------- checkpoints
 def find_checkpoint(load_dir, iteration: int | None = None) -> Path:
     """``ckpt_{iteration:06d}.pt`` in ``load_dir``, or (no iteration) ``final.pt``, else ``latest.pt``.
@@ -288,16 +377,21 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--out", required=True, help="output file, .mp4 or .gif")
     parser.add_argument("--load-dir", default=None, help="run directory with final.pt / latest.pt / ckpt_N.pt")
     parser.add_argument("--iter", type=int, default=None, help="record ckpt_{N:06d}.pt instead of final.pt")
-    parser.add_argument("--non-det", action="store_true", help="sample actions instead of using the mean")
+    parser.add_argument("--non-det", type=int, choices=(0, 1), nargs="?", const=1, default=0,
+                        help="1 (or bare flag): sample actions; 0: the mean (deterministic) [default: 0]")
     parser.add_argument("--policy", choices=POLICIES, default="zero",
                         help="policy without --load-dir: zero or uniform random actions [default: zero]")
     parser.add_argument("--env-name", default=None,
                         help="gymnasium id or task name (e.g. HumanoidSwimForward) [default: the checkpoint's, "
                              f"else {DEFAULT_ENV}]")
-    parser.add_argument("--water", choices=("grid", "flat"), default=None,
+    parser.add_argument("--water", choices=("grid", "flat", "assignment"), default=None,
                         help="water model [default: the checkpoint's, else the env's]")
     parser.add_argument("--using-torque-ctrl", type=int, choices=(0, 1), nargs="?", const=1, default=None,
                         help="1 (or bare flag): torque control, 0: position control [default: as trained]")
+    parser.add_argument("--env-options", default=None,
+                        help='env kwargs over the training ones, a JSON object, e.g. \'{"mass_scale": 1.05}\'')
+    parser.add_argument("--mass-scale", type=float, default=None,
+                        help="body weight scale (1.05: the handout's +5 %% weight) [default: as trained]")
     parser.add_argument("--episodes", type=int, default=1, help="episodes recorded one after the other")
     parser.add_argument("--steps", type=int, default=None, help="steps per episode [default: the env's length]")
     parser.add_argument("--width", type=int, default=320)
@@ -330,7 +424,7 @@ def main(argv=None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # argparse already printed usage and the error (or --help)
         return int(exc.code or 0)
-    from taichi_swim.train.evaluation import load_policy, numpy_policy
+    from taichi_swim.train.evaluation import evaluation_env_kwargs, load_policy, numpy_policy, resolve_load_dir
     from taichi_swim.train.checkpoint import CheckpointError
     from taichi_swim.train.config import CONTROL_MODES, ConfigError, RunConfig, TrainConfig, init_taichi
 
@@ -349,7 +443,7 @@ def main(argv=None) -> int:
             raise VideoError("--iter and --non-det need --load-dir")
         config, actor, label = None, None, f"{args.policy} policy"
         if args.load_dir is not None:
-            ckpt = find_checkpoint(args.load_dir, args.iter)
+            ckpt = find_checkpoint(resolve_load_dir(args.load_dir), args.iter)
             try:
                 actor, normalizer, config = load_policy(ckpt)
             except CheckpointError:
@@ -369,7 +463,11 @@ def main(argv=None) -> int:
                                   control_mode=CONTROL_MODES.get(args.using_torque_ctrl, run.control_mode),
                                   water=args.water or run.water, precision=args.precision or run.precision)
         init_taichi(run.precision)
-        env_id, kwargs = run.env_name, run.env_kwargs
+        env_id = run.env_name
+        try:
+            kwargs = evaluation_env_kwargs(run.env_kwargs, args.env_options, args.mass_scale)
+        except ValueError as exc:
+            raise VideoError(str(exc)) from None
         env = make_video_env(env_id, kwargs)
         try:
             if actor is not None:

@@ -6,6 +6,9 @@ surface, m; negative under water) and ``info["forward_velocity"]`` (m/s) are ave
 """
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
 import torch
 from gymnasium.vector import AutoresetMode
@@ -99,3 +102,40 @@ def load_policy(path) -> tuple[GaussianActor, ObsNormalizer, dict]:
         raise CheckpointError(f"checkpoint {path}: its observation normaliser does not fit the actor's "
                               f"observation size {actor.init_kwargs['obs_dim']}: {type(exc).__name__}") from None
     return actor, normalizer, payload["config"]
+
+
+#: env options that randomise training (per-episode weight) and are off when a trained policy is evaluated
+TRAINING_ONLY_OPTIONS = ("mass_scale_range",)
+#: the last part of the course handout's load dirs (``--load-dir trained_models/ppo``)
+HANDOUT_ALGO_DIRS = ("ppo", "a2c", "acktr", "shac", "hybrid", "grad")
+
+
+def evaluation_env_kwargs(train_kwargs: dict, env_options=None, mass_scale: float | None = None) -> dict:
+    """Env kwargs for running a policy trained with ``train_kwargs``: the training env's without its per-episode
+    randomisation (``TRAINING_ONLY_OPTIONS``), then ``env_options`` (a dict, or a JSON object as a string), then
+    ``mass_scale``. ``ValueError`` for options that are not a JSON object."""
+    kwargs = {k: v for k, v in train_kwargs.items() if k not in TRAINING_ONLY_OPTIONS}
+    if isinstance(env_options, str):
+        try:
+            env_options = json.loads(env_options)
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"--env-options: not valid JSON ({exc})") from None
+    if env_options is not None and not isinstance(env_options, dict):
+        raise ValueError(f"--env-options must be a JSON object, got {env_options!r}")
+    kwargs.update(env_options or {})
+    if mass_scale is not None:
+        kwargs["mass_scale"] = float(mass_scale)
+    return kwargs
+
+
+def resolve_load_dir(load_dir) -> Path:
+    """The run directory a ``--load-dir`` names: itself, or, in the course handout's layout ``<save-dir>/<algo>``
+    (``trained_models/ppo``) when that holds no checkpoint, ``<save-dir>``, where ``python -m taichi_swim.train
+    --save-dir <save-dir>`` writes them."""
+    path = Path(load_dir)
+
+    def has_checkpoints(d: Path) -> bool:
+        return d.is_dir() and any(d.glob("*.pt"))
+    if not has_checkpoints(path) and path.name in HANDOUT_ALGO_DIRS and has_checkpoints(path.parent):
+        return path.parent
+    return path
