@@ -2,10 +2,11 @@
 
 Each (seed, algo) run is a subprocess ``python -m taichi_swim.train --algo A --seed S ...`` with the CLI's own
 defaults (control mode, water, number of envs, PPO hyperparameters) unless flags here or ``--train-args`` override
-them; runs go one after the other. The budget clock is the CLI's own ``wall_time`` (it starts when the run opens
-``progress.csv``, after env construction and kernel compilation). When ``--minutes`` are up the run gets SIGINT
-(the CLI then stops at the end of its iteration with a checkpoint), then SIGTERM, then SIGKILL. A run that is
-still going ``--minutes`` + 10 min after its launch is killed as a time-out. The step budget
+them; runs go one after the other. The budget clock starts when the run's ``progress.csv`` gets its first
+iteration's row (after env construction and kernel compilation, including the kernels a run compiles in its first
+iteration: SHAC's adjoints), and the wall times below count from there. When ``--minutes`` are up the run gets
+SIGINT (the CLI then stops at the end of its iteration with a checkpoint), then SIGTERM, then SIGKILL. A run that is
+still going ``--minutes`` + 30 min after its launch is killed as a time-out. The step budget
 (``--num-env-steps``, which also sets the length of the linear learning-rate decay) is the CLI's default unless
 given; a run that gets through it before the wall clock ends by itself and writes
 ``final.pt``. ``--checkpoint-every`` is sized from
@@ -34,11 +35,12 @@ import sys
 import time
 from pathlib import Path
 
+from calibration import describe as describe_cpu
 from taichi_swim.train.hybrid import HybridConfig
 from taichi_swim.train.ppo import PPOConfig
 
-ENV = "taichi_swim/HumanoidFloat-v0"
-STARTUP_SLACK = 600.0  # s past the budget before a run counts as timed out
+ENV = "taichi_swim/HumanoidFloat-v0"     # --train-args "--env-name ..." overrides it
+STARTUP_SLACK = 1800.0  # s past the budget before a run counts as timed out (a first compile on a busy machine)
 GOAL_HEAD, GOAL_MINUTES, GOAL_SPEEDUP = 0.9, 15.0, 5.0
 
 
@@ -52,6 +54,16 @@ def stop(proc: subprocess.Popen) -> None:
             proc.wait(30)
         except subprocess.TimeoutExpired:
             pass
+
+
+def has_rows(path: Path) -> bool:
+    """Whether a progress.csv has its first iteration's row (the kernels a run compiles lazily, SHAC's adjoints in
+    its first iteration, are then compiled: the budget clock starts here)."""
+    try:
+        with open(path) as f:
+            return sum(1 for line in f if line.strip()) >= 2
+    except OSError:
+        return False
 
 
 def last_line(path: Path) -> str:
@@ -86,7 +98,7 @@ def train(algo: str, seed: int, args, run_dir: Path) -> str:
         try:
             while proc.poll() is None:
                 now = time.monotonic()
-                if started is None and csv_path.exists():
+                if started is None and has_rows(csv_path):
                     started = now
                 if started is not None and now - started >= budget:
                     ended = "the wall-clock budget"
@@ -106,7 +118,7 @@ def train(algo: str, seed: int, args, run_dir: Path) -> str:
     else:
         ended += f", last console line: {last_line(run_dir / 'stdout.log')}"
     print(f"[{algo} seed {seed}] ended by {ended}; {time.monotonic() - launch:.0f} s after launch, startup "
-          f"{'-' if startup is None else f'{startup:.0f} s'} (launch -> progress.csv); logs in {run_dir}", flush=True)
+          f"{'-' if startup is None else f'{startup:.0f} s'} (launch -> first iteration); logs in {run_dir}", flush=True)
     return ended
 
 
@@ -140,11 +152,13 @@ def read_progress(run_dir: Path) -> list[dict]:
 def evaluate_run(run_dir: Path, envs: EvalEnvs, num_trajs: int, seed: int, budget: float) -> list[dict]:
     """Deterministic evaluation of every periodic checkpoint (and ``final.pt``) of one run that was written within
     ``budget`` seconds of the run's wall clock, on the env configuration the run trained with."""
-    from taichi_swim.train.evaluation import evaluate_policy, load_policy
+    from taichi_swim.train.evaluation import evaluate_policy, evaluation_env_kwargs, load_policy
     from taichi_swim.train.checkpoint import load_checkpoint
     from taichi_swim.train.config import TrainConfig
 
-    wall = {int(r["iteration"]): float(r["wall_time"]) for r in read_progress(run_dir)}
+    rows = read_progress(run_dir)
+    start = float(rows[0]["wall_time"]) if rows else 0.0        # the clock starts after the first iteration
+    wall = {int(r["iteration"]): float(r["wall_time"]) - start for r in rows}
     rows = []
     for path in sorted(run_dir.glob("ckpt_*.pt")) + [p for p in [run_dir / "final.pt"] if p.exists()]:
         payload = load_checkpoint(path)
@@ -153,7 +167,7 @@ def evaluate_run(run_dir: Path, envs: EvalEnvs, num_trajs: int, seed: int, budge
             continue
         actor, normalizer, config = load_policy(path)
         run = TrainConfig.from_saved(config).run
-        env = envs.get(run.env_name, run.env_kwargs)
+        env = envs.get(run.env_name, evaluation_env_kwargs(run.env_kwargs))     # at the nominal weight
         result = evaluate_policy(env, actor, normalizer, num_trajs, deterministic=True, seed=seed + 10_000)
         phase = payload["trainer"].get("phase")
         rows.append(dict(checkpoint=path.stem + (f" [{phase}]" if phase else ""), iteration=payload["iteration"],
@@ -165,7 +179,9 @@ def evaluate_run(run_dir: Path, envs: EvalEnvs, num_trajs: int, seed: int, budge
 
 def throughput(run_dir: Path, budget: float) -> str:
     """Training env steps per wall-clock second within the budget (rollouts and updates together)."""
-    rows = [r for r in read_progress(run_dir) if float(r["wall_time"]) <= budget]
+    rows = read_progress(run_dir)
+    start = float(rows[0]["wall_time"]) if rows else 0.0
+    rows = [dict(r, wall_time=float(r["wall_time"]) - start) for r in rows if float(r["wall_time"]) - start <= budget]
     if not rows:
         return "no progress rows"
     steps, wall = int(rows[-1]["env_steps"]) - int(rows[0]["env_steps"]), float(rows[-1]["wall_time"])
@@ -257,6 +273,7 @@ def main():
           f"algos {algos}, seeds {seeds}, "
           f"{args.eval_trajs} deterministic evaluation episodes per checkpoint; {os.cpu_count()} cores")
 
+    print(describe_cpu(), flush=True)
     from taichi_swim import runtime
 
     runtime.init()
@@ -277,6 +294,7 @@ def main():
                 failures[algo] = f"no checkpoint within the budget; the run was ended by {ended}"
         per_seed[seed] = results, failures, speeds
     envs.close()
+    print(describe_cpu(), flush=True)
 
     print(f"\n{'algo':<7} {'seed':>4}  {'checkpoint':<20} {'env steps':>10} {'wall s':>8} {'mean return':>12} "
           f"{'head up':>8} {'head height m':>14}")
