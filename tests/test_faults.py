@@ -49,10 +49,10 @@ def _params_finite(module) -> bool:
 @pytest.mark.parametrize("flags, key", [
     (["--lr", "inf"], "lr"), (["--clip-param", "inf"], "clip_param"), (["--ppo.max-grad-norm", "inf"], "max_grad_norm"),
     (["--ppo.adam-eps", "inf"], "adam_eps"), (["--entropy-coef", "inf"], "entropy_coef"),
-    (["--ppo.log-std-init", "nan"], "log_std_init"), (["--shac.actor-lr", "nan"], "actor_lr"),
+    (["--ppo.log-std-init", "nan"], "log_std_init"), (["--shac.actor-lr", "inf"], "actor_lr"),
     (["--hybrid.handover-log-std", "inf"], "handover_log_std"), (["--clip-param", "5"], "clip_param")])
 def test_non_finite_or_out_of_range_trainer_settings_exit_2_naming_the_key(tmp_path, capsys, flags, key):
-    assert main(TINY + flags + ["--save-dir", str(tmp_path / "run")]) == 2
+    assert main(TINY + flags + ["--save-dir", str(tmp_path / "run"), "--num-env-steps", "128"]) == 2
     assert key in capsys.readouterr().err
     assert not (tmp_path / "run").exists()
 
@@ -77,7 +77,7 @@ def test_bad_env_options_exit_2_before_any_env_worker_starts(tmp_path, capsys, m
 def test_save_dir_naming_a_file_and_evaluate_with_no_envs_are_errors(tmp_path, capsys):
     (tmp_path / "file").write_text("not a directory")
     for save_dir in (tmp_path / "file", tmp_path / "file" / "below"):
-        assert main(TINY + ["--algo", "ppo", "--save-dir", str(save_dir)]) == 2
+        assert main(TINY + ["--algo", "ppo", "--save-dir", str(save_dir), "--num-env-steps", "128"]) == 2
         assert "is a file, not a directory" in capsys.readouterr().err
     for n in ("0", "-1"):
         with pytest.raises(SystemExit) as info:
@@ -359,6 +359,8 @@ def test_kill_9_during_training_then_resume_loses_nothing_before_the_checkpoint(
         proc.wait()
     killed_at = load_checkpoint(out / "latest.pt")["global_step"]
     assert killed_at >= 384 and not (out / "final.pt").exists()
+    # what a kill in the middle of a checkpoint write leaves (the kill above lands there only by chance)
+    (out / ".latest.pt.k9x2f1.tmp").write_bytes((out / "latest.pt").read_bytes()[:1000])
     rows_before = _csv_rows(out / "progress.csv")
     resumed = subprocess.run(_cli(out, "--resume"), env=env, capture_output=True, text=True, timeout=600)
     assert resumed.returncode == 0, resumed.stderr

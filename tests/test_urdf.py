@@ -352,3 +352,72 @@ def test_mjcf_pendulum_mass_matrix_matches_analytic():
     expected = np.array([[I1 + m1 * c1 * c1 + I2 + m2 * (l1 * l1 + c2 * c2 + 2 * l1 * c2 * c), m12],
                          [m12, I2 + m2 * c2 * c2]])
     assert np.allclose(M, expected, rtol=1e-10)
+
+
+# ------------------------------------------------------------------------------------------------ untrusted files
+
+
+def _mesh_robot(filename: str) -> str:
+    return _robot(_link("hull", f'<geometry><mesh filename="{filename}"/></geometry>'))
+
+
+def test_mesh_paths_outside_the_models_directory_are_refused_unless_a_root_allows_them(tmp_path):
+    model, outside = tmp_path / "model", tmp_path / "outside"
+    (model / "meshes").mkdir(parents=True)
+    outside.mkdir()
+    trimesh.creation.box(extents=(0.1, 0.2, 0.3)).export(outside / "secret.obj")
+    trimesh.creation.box(extents=(0.1, 0.2, 0.3)).export(model / "meshes" / "ok.obj")
+    (model / "meshes" / "link.obj").symlink_to(outside / "secret.obj")
+    for filename in ("../outside/secret.obj", str(outside / "secret.obj"), f"file://{outside / 'secret.obj'}",
+                     "package://pkg/../outside/secret.obj", "meshes/../../outside/secret.obj", "meshes/link.obj"):
+        path = model / "m.urdf"
+        path.write_text(_mesh_robot(filename))
+        with pytest.raises(URDFError, match="'hull'.*lies outside the model's directory"):
+            load_urdf(path)
+        assert load_urdf(path, mesh_root=tmp_path).body_mass[0] == pytest.approx(1000 * 0.1 * 0.2 * 0.3)
+    path.write_text(_mesh_robot("meshes/ok.obj"))
+    assert load_urdf(path).body_mass[0] == pytest.approx(6.0)
+
+
+@pytest.mark.parametrize("attrs, match", [
+    ('<limit lower="-1" upper="1" effort="-10" velocity="5"/>', "'j'.*effort=-10 must be >= 0"),
+    ('<limit lower="-1" upper="1" effort="10" velocity="-5"/>', "'j'.*velocity=-5 must be >= 0"),
+    ('<limit lower="-1" upper="1" effort="10" velocity="5"/><dynamics damping="-0.1"/>', "'j'.*damping=-0.1"),
+    ('<limit lower="-1" upper="1" effort="10" velocity="5"/><dynamics friction="-2"/>', "'j'.*friction=-2"),
+])
+def test_negative_effort_velocity_damping_or_friction_is_refused(attrs, match):
+    urdf = _robot(_link("a", _box((1, 1, 1))) + _link("b", _box((1, 1, 1))) + '<joint name="j" type="revolute">'
+                  f'<parent link="a"/><child link="b"/>{attrs}</joint>')
+    with pytest.raises(URDFError, match=match):
+        load_urdf(urdf)
+
+
+def test_degenerate_and_nan_meshes_raise_urdf_errors_naming_the_link(tmp_path):
+    (tmp_path / "flat.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nf 1 2 3\nf 2 4 3\n")
+    (tmp_path / "nan.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nv nan 0 1\nf 1 2 3\nf 1 2 4\nf 1 3 4\nf 2 3 4\n")
+    for name, match in (("flat.obj", "'hull'.*flat.obj"), ("nan.obj", "'hull'.*nan.obj")):
+        path = tmp_path / "m.urdf"
+        path.write_text(_mesh_robot(name))
+        with pytest.raises(URDFError, match=match):
+            load_urdf(path)
+
+
+def test_size_and_link_count_are_bounded_and_a_tiny_link_warns(tmp_path, monkeypatch):
+    import taichi_swim.model.urdf as urdf_module
+
+    chain = _robot("".join(_link(f"l{i}", _box((0.1, 0.1, 0.1))) for i in range(5))
+                   + "".join(_joint(f"j{i}", f"l{i}", f"l{i + 1}") for i in range(4)))
+    assert load_urdf(chain).num_dofs == 4
+    monkeypatch.setattr(urdf_module, "MAX_LINKS", 4)
+    with pytest.raises(URDFError, match="5 links, more than the 4 allowed"):
+        load_urdf(chain)
+    monkeypatch.setattr(urdf_module, "MAX_URDF_BYTES", 100)
+    path = tmp_path / "big.urdf"
+    path.write_text(chain)
+    with pytest.raises(URDFError, match="more than the 100 allowed"):
+        load_urdf(path)
+    monkeypatch.undo()
+    tiny = _robot(_link("a", _box((0.2, 0.2, 0.2))) + _link("speck", _box((1e-5, 1e-5, 1e-5)))
+                  + _joint("j", "a", "speck"))
+    with pytest.warns(UserWarning, match="'speck' weighs .* less than 1e-06 times its parent 'a'"):
+        load_urdf(tiny)

@@ -278,7 +278,7 @@ def main(argv=None) -> int:
         return 2
     except TrainingStopped as exc:
         return 128 + exc.signum
-    except TrainingFailed as exc:
+    except (TrainingFailed, WorkerError) as exc:    # WorkerError: before the first iteration, nothing to save
         print(f"error: {exc}", file=sys.stderr)
         return 1
     return 0
