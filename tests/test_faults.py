@@ -52,7 +52,8 @@ def _params_finite(module) -> bool:
     (["--ppo.log-std-init", "nan"], "log_std_init"), (["--shac.actor-lr", "inf"], "actor_lr"),
     (["--hybrid.handover-log-std", "inf"], "handover_log_std"), (["--clip-param", "5"], "clip_param")])
 def test_non_finite_or_out_of_range_trainer_settings_exit_2_naming_the_key(tmp_path, capsys, flags, key):
-    assert main(TINY + flags + ["--save-dir", str(tmp_path / "run"), "--num-env-steps", "128"]) == 2
+    assert main(TINY + flags + ["--save-dir", str(tmp_path / "run"), "--num-env-steps", "128",
+                                "--hybrid.pretrain-steps", "64"]) == 2
     assert key in capsys.readouterr().err
     assert not (tmp_path / "run").exists()
 
