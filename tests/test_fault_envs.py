@@ -43,6 +43,17 @@ class InjectFaults(gym.vector.VectorWrapper):
 
 def test_ppo_on_64_grid_water_envs_with_injected_blow_ups_keeps_finite_weights_and_logs_the_resets(tmp_path):
     env = InjectFaults(SwimVectorEnv(64, water="grid", episode_length=50))
+    swim, read = env.unwrapped, []
+    surface, reward = swim.surface_torch, swim.reward_torch
+
+    def surface_torch(eta, x, y):       # what the surface lookup and the reward read is finite
+        read.append(all(bool(torch.isfinite(a).all()) for a in (eta, x, y) if a is not None))
+        return surface(eta, x, y)
+
+    def reward_torch(parts, targets, actions):
+        read.append(all(bool(torch.isfinite(v).all()) for v in parts.values()))
+        return reward(parts, targets, actions)
+    swim.surface_torch, swim.reward_torch = surface_torch, reward_torch
     cfg = PPOConfig(num_envs=64, num_steps=4, num_mini_batch=4, ppo_epoch=2, num_env_steps=3 * 64 * 4)
     ppo = PPO(env, cfg)
     with RunLogger(tmp_path, cfg.num_env_steps, progress=False, tensorboard=False) as logger:
@@ -50,6 +61,7 @@ def test_ppo_on_64_grid_water_envs_with_injected_blow_ups_keeps_finite_weights_a
     env.close()
     with open(tmp_path / "progress.csv", newline="") as f:
         rows = list(csv.DictReader(f))
+    assert len(read) > 36 and all(read)
     assert len(rows) == 3 and sum(int(r["blown_up_resets"]) for r in rows) == env.injected == 36
     assert all(int(r["skipped_batches"]) == 0 and np.isfinite(float(r["policy_loss"])) for r in rows)
     for module in (ppo.actor, ppo.critic, ppo.obs_normalizer):

@@ -134,7 +134,9 @@ class ProcessVectorEnv(VectorEnv):
 
     ``kwargs`` are ``SwimVectorEnv``'s (task, control mode, water ...). The workers use the arch and precision
     of ``taichi_swim.runtime`` (initialised here with defaults if needed). Errors inside a worker (an invalid
-    action, a bad config value) are raised here as the same exception, with the worker's traceback attached.
+    action, a bad config value) are raised here as the same exception, with the worker's traceback attached; a
+    worker that dies or does not answer a command within ``worker_timeout`` seconds (None: wait for ever; building
+    the envs gets at least ``DEFAULT_TIMEOUT``) raises ``WorkerError``.
     Workers are spawned (Taichi's runtime must not be forked): build this env under ``if __name__ == "__main__":``.
     """
 

@@ -234,6 +234,7 @@ class SwimVectorEnv(VectorEnv):
         self.obs_dim = max(s.stop for s in self.obs_layout.values())
         self.state = State.reference(self.sim)
         self._next = State.zeros(self.sim)
+        self._blank = State.zeros(self.sim)     # what _finish_step reads in place of a blown-up env's state
         self.control = Control.zeros(self.sim)
         self.single_observation_space = gym.spaces.Box(-np.inf, np.inf, (self.obs_dim,), np.float32)
         self.single_action_space = gym.spaces.Box(-1.0, 1.0, (self.nj,), np.float32)
@@ -357,10 +358,13 @@ class SwimVectorEnv(VectorEnv):
         """The part of a control step shared by ``step`` and ``diff_step``, after the simulation: observation,
         reward and its terms, blow-up check, termination, truncation and info (torch tensors; obs and reward
         differentiable where the state is). Advances ``elapsed``. A blown-up env gets zeros for its observation,
-        reward, reward terms and task metrics."""
+        reward, reward terms and task metrics; its state is checked first and never read (the observation, the
+        surface lookup and the reward see an all-zero state in its place)."""
+        blown = state.blown_up(self.config.blowup_velocity)
+        if bool(blown.any()):
+            state = state.where(blown, self._blank)
         obs, parts = self.observe(state, targets)
         reward, terms = self.reward_torch(parts, targets, actions)
-        blown = state.blown_up(self.config.blowup_velocity)
         self.elapsed += 1
         truncated = torch.from_numpy(self.elapsed >= self.config.episode_length)
 
