@@ -36,9 +36,10 @@ def test_handout_flags_parse_as_written():
         2400, 8, 3e-4, 0.0, 10, 32)
     assert (run.num_env_steps, ppo.use_linear_lr_decay, ppo.clip_param, run.seed) == (5_000_000, True, 0.2, 12345)
     assert run.control_mode == "torque" and run.save_dir == "trained-models-swim-1st-trial"
-    # the default training randomises the weight per episode; an explicit weight turns that off
-    assert run.env_kwargs["mass_scale_range"] == [0.97, 1.08]
-    assert "mass_scale_range" not in parse_args(["--env-options", '{"mass_scale": 1.05}']).run.env_kwargs
+    # the per-episode weight is an env option, passed through as given
+    assert "mass_scale_range" not in run.env_kwargs
+    options = parse_args(["--env-options", '{"mass_scale_range": [0.97, 1.08]}']).run.env_kwargs
+    assert options["mass_scale_range"] == [0.97, 1.08]
     assert parse_args(["--env-name", "taichi_swim/HumanoidSwimForward-v0"]).run.control_mode == "torque"
 
 

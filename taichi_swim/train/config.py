@@ -41,10 +41,10 @@ CONTROL_MODES = {1: "torque", 0: "position"}         # --using-torque-ctrl 1|0
 ENV_ALIASES = {"HumanoidSwimmerEnv-v1": DEFAULT_ENV}
 # trained with control_mode "torque" unless set otherwise (position control cannot lift the head: docs/experiments)
 TORQUE_CONTROL_BY_DEFAULT = {DEFAULT_ENV, "taichi_swim/HumanoidSwimForward-v0"}
-# env options the command line trains with unless --env-options sets the weight (mass_scale or mass_scale_range):
-# a per-episode weight in [0.97, 1.08] of the body's, so one policy also holds the handout's +5 % weight
-# (docs/experiments/mass_scale.md); evaluate and video run at the nominal weight
-TRAINING_ENV_OPTIONS = {DEFAULT_ENV: {"mass_scale_range": [0.97, 1.08]}}
+# env options the command line trains an env with unless --env-options sets the weight (mass_scale or
+# mass_scale_range). Empty: a per-episode weight in [0.97, 1.08] ({DEFAULT_ENV: {"mass_scale_range": [0.97, 1.08]}})
+# set SHAC's phase back (27 % head up at 328k env steps against 88-91 % without it, docs/experiments/mass_scale.md)
+TRAINING_ENV_OPTIONS: dict[str, dict] = {}
 # run-wide settings that the trainers read from their own config: TrainConfig.resolved copies them there
 RUN_WIDE = ("num_envs", "num_env_steps", "seed", "use_linear_lr_decay", "hidden_sizes", "activation")
 
