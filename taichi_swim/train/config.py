@@ -43,7 +43,7 @@ ENV_ALIASES = {"HumanoidSwimmerEnv-v1": DEFAULT_ENV}
 TORQUE_CONTROL_BY_DEFAULT = {DEFAULT_ENV, "taichi_swim/HumanoidSwimForward-v0"}
 # env options the command line trains an env with unless --env-options sets the weight (mass_scale or
 # mass_scale_range). Empty: a per-episode weight in [0.97, 1.08] ({DEFAULT_ENV: {"mass_scale_range": [0.97, 1.08]}})
-# set SHAC's phase back (27 % head up at 328k env steps against 88-91 % without it, docs/experiments/mass_scale.md)
+# set SHAC's phase back in the one run made (27 % head up at 328k env steps; docs/experiments/mass_scale.md)
 TRAINING_ENV_OPTIONS: dict[str, dict] = {}
 # run-wide settings that the trainers read from their own config: TrainConfig.resolved copies them there
 RUN_WIDE = ("num_envs", "num_env_steps", "seed", "use_linear_lr_decay", "hidden_sizes", "activation")
