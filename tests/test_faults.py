@@ -352,7 +352,8 @@ def test_kill_9_during_training_then_resume_loses_nothing_before_the_checkpoint(
     proc = subprocess.Popen(_cli(out), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 300
-        while not (out / "ckpt_000003.pt").exists():
+        while not (out / "latest.pt").exists() or load_checkpoint(out / "latest.pt")["global_step"] < 384:
+            # latest.pt is written after ckpt_*.pt (atomically): wait for the third iteration's
             assert proc.poll() is None and time.monotonic() < deadline, "the run ended before it could be killed"
             time.sleep(0.02)
     finally:
