@@ -6,7 +6,7 @@ import pytest
 
 import toy_envs
 from taichi_swim.train.checkpoint import CheckpointManager, make_payload, save_checkpoint
-from taichi_swim.train.config import (DEFAULT_ENV, TRAINING_ENV_OPTIONS, ConfigError, PPOSettings, RunConfig,
+from taichi_swim.train.config import (DEFAULT_ENV, ConfigError, PPOSettings, RunConfig,
                                       TrainConfig, parse_args, read_config_file)
 
 HANDOUT = ["--env-name", DEFAULT_ENV, "--num-steps", "300", "--num-processes", "64", "--lr", "3e-4",
@@ -39,7 +39,7 @@ def test_the_course_assignments_command_line_works_as_typed():
     assert (run.env_name, run.num_envs, run.num_env_steps, run.save_dir, run.seed) == (
         DEFAULT_ENV, 64, 5_000_000, "trained-models-swim-1st-trial", 12345)
     assert run.control_mode == "torque"
-    assert run.env_kwargs == {"control_mode": "torque", **TRAINING_ENV_OPTIONS[DEFAULT_ENV]}   # weight randomised
+    assert run.env_kwargs == {"control_mode": "torque"}
     assert (ppo.num_steps, ppo.lr, ppo.entropy_coef, ppo.ppo_epoch, ppo.num_mini_batch, ppo.clip_param) == (
         300, 3e-4, 0.0, 10, 32, 0.2)
     # the run-wide settings reach the trainers' configs
@@ -67,8 +67,7 @@ def test_humanoid_float_trains_with_torque_control_unless_told_otherwise():
     saved = parse_args([]).sections()
     assert TrainConfig.from_saved(saved).run.env_kwargs["control_mode"] == "torque"
     flat = dict(saved["run"], water="flat")
-    assert TrainConfig.from_saved({"run": flat}).run.env_kwargs == {"control_mode": "torque", "water": "flat",
-                                                                     **TRAINING_ENV_OPTIONS[DEFAULT_ENV]}
+    assert TrainConfig.from_saved({"run": flat}).run.env_kwargs == {"control_mode": "torque", "water": "flat"}
     with pytest.raises(ConfigError, match="no 'run' section"):
         TrainConfig.from_saved(flat)         # settings stored flat, not per section
 

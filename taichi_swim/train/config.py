@@ -41,10 +41,6 @@ CONTROL_MODES = {1: "torque", 0: "position"}         # --using-torque-ctrl 1|0
 ENV_ALIASES = {"HumanoidSwimmerEnv-v1": DEFAULT_ENV}
 # trained with control_mode "torque" unless set otherwise (position control cannot lift the head: docs/experiments)
 TORQUE_CONTROL_BY_DEFAULT = {DEFAULT_ENV, "taichi_swim/HumanoidSwimForward-v0"}
-# env options the command line trains an env with unless --env-options sets the weight (mass_scale or
-# mass_scale_range). Empty: a per-episode weight in [0.97, 1.08] ({DEFAULT_ENV: {"mass_scale_range": [0.97, 1.08]}})
-# set SHAC's phase back in the one run made (27 % head up at 328k env steps; docs/experiments/mass_scale.md)
-TRAINING_ENV_OPTIONS: dict[str, dict] = {}
 # run-wide settings that the trainers read from their own config: TrainConfig.resolved copies them there
 RUN_WIDE = ("num_envs", "num_env_steps", "seed", "use_linear_lr_decay", "hidden_sizes", "activation")
 
@@ -324,7 +320,7 @@ def _launch_options(argv) -> argparse.Namespace:
 def parse_args(argv=None) -> TrainConfig:
     """Resolved settings of a command line (flags over ``--config`` over the resumed checkpoint over defaults);
     ``ConfigError`` for invalid settings, ``SystemExit`` for unparsable flags (tyro prints why) and ``--help``."""
-    from .checkpoint import CheckpointManager, load_checkpoint
+    from .checkpoint import CheckpointManager
 
     argv = list(argv) if argv is not None else None
     launch = _launch_options(argv)
@@ -349,19 +345,7 @@ def parse_args(argv=None) -> TrainConfig:
             require_registered(saved_env, "the resumed checkpoint")
         except UnknownEnvError as exc:
             raise ConfigError(str(exc)) from None
-    if not launch.resume:       # a resumed run keeps the env options it started with
-        cfg = dataclasses.replace(cfg, run=with_training_options(cfg.run))
     return cfg.resolved()
-
-
-def with_training_options(run: RunConfig) -> RunConfig:
-    """``run`` with its env's ``TRAINING_ENV_OPTIONS`` under its ``env_options``, unless these set the weight
-    (``mass_scale`` or ``mass_scale_range``; ``{"mass_scale_range": null}`` turns the randomisation off)."""
-    extra = TRAINING_ENV_OPTIONS.get(run.env_name)
-    options = json.loads(run.env_options) if run.env_options else {}
-    if not extra or {"mass_scale", "mass_scale_range"} & set(options):
-        return run
-    return dataclasses.replace(run, env_options=json.dumps({**extra, **options}))
 
 
 def init_taichi(precision: str | None, threads: int | None = None, default_threads: int | None = None) -> None:
