@@ -96,6 +96,8 @@ class RunConfig:
     """CPU threads of Taichi and torch (unset: torch 1; Taichi all cores for ppo, 1 for shac and hybrid)"""
     precision: Literal["float32", "float64"] | None = None
     """Taichi floating-point precision (unset: keep an existing Taichi set-up, else float32)"""
+    arch: Literal["cpu", "cuda", "gpu", "vulkan", "metal"] | None = None
+    """Taichi backend of the simulator (unset: keep an existing Taichi set-up, else cpu)"""
     progress: bool = True
     """show a progress bar with FPS and ETA"""
     tensorboard: bool = True
@@ -348,16 +350,17 @@ def parse_args(argv=None) -> TrainConfig:
     return cfg.resolved()
 
 
-def init_taichi(precision: str | None, threads: int | None = None, default_threads: int | None = None) -> None:
+def init_taichi(precision: str | None, threads: int | None = None, default_threads: int | None = None,
+                arch: str | None = None) -> None:
     """Initialise Taichi through ``taichi_swim.runtime``; an existing set-up is only changed by explicit settings.
 
     ``default_threads`` is the thread count of a new set-up when ``threads`` is unset (None: all cores)."""
     from taichi_swim import runtime
 
     current = runtime.current()
-    if current is not None and precision is None and threads is None:
+    if current is not None and precision is None and threads is None and arch is None:
         return
     base = current or runtime.RuntimeConfig(**({} if default_threads is None else {"num_threads": default_threads}))
-    wanted = dataclasses.replace(base, precision=precision or base.precision,
+    wanted = dataclasses.replace(base, precision=precision or base.precision, arch=arch or base.arch,
                                  num_threads=base.num_threads if threads is None else threads)
     runtime.init(**dataclasses.asdict(wanted))

@@ -126,7 +126,7 @@ def train(cfg: TrainConfig) -> dict:
     run = cfg.run
     torch.set_num_threads(run.threads or 1)
     # SHAC's differentiable kernels run their loops on the calling thread; a thread pool only adds hand-offs
-    init_taichi(run.precision, run.threads, default_threads=None if run.algo == "ppo" else 1)
+    init_taichi(run.precision, run.threads, default_threads=None if run.algo == "ppo" else 1, arch=run.arch)
     num_envs = cfg.hybrid.pretrain_num_envs if run.algo == "hybrid" else None
     # the hybrid's PPO phase gets an env of its own only if it has another number of envs (build_trainer)
     check_save_dir(run.save_dir)
