@@ -76,6 +76,14 @@ class SimParams:
     """self-collision stiffness [N/m]"""
     self_damping: float = 30.0
     """self-collision damping along the normal [N·s/m]"""
+    bar_stiffness: float = 2.0e4
+    """penalty stiffness between a body's sphere proxies and the bar (``Grips.bar``) [N/m]"""
+    bar_damping: float = 200.0
+    """damping of that contact along its normal [N·s/m]"""
+    grip_time_constant: float = 0.0
+    """time constant of the grips' drift correction [s] (0: two time steps, the shortest stable one)"""
+    grip_compliance: float = 1.0e-6
+    """regularisation added to the grips' 3x3 / 6x6 response matrix [m/s² per N] (keeps it invertible)"""
 
     def validate(self) -> None:
         if not (np.isfinite(self.dt) and 0 < self.dt <= 0.05):
@@ -83,7 +91,8 @@ class SimParams:
         for name in ("kp_per_max_torque", "kd_per_kp", "torque_speed_limit", "limit_stiffness_per_max_torque",
                      "max_joint_velocity", "speed_damping_per_max_torque",
                      "limit_damping_per_max_torque", "contact_stiffness", "contact_damping", "contact_friction",
-                     "self_stiffness", "self_damping"):
+                     "self_stiffness", "self_damping", "bar_stiffness", "bar_damping", "grip_time_constant",
+                     "grip_compliance"):
             if not (np.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
                 raise ValueError(f"SimParams.{name} must be finite and >= 0, got {getattr(self, name)}")
         for name in ("friction_velocity", "contact_slip_velocity", "contact_width"):
@@ -91,6 +100,42 @@ class SimParams:
                 raise ValueError(f"SimParams.{name} must be > 0, got {getattr(self, name)}")
         if len(self.gravity) != 3:
             raise ValueError("SimParams.gravity must be a 3-vector")
+
+
+@dataclass
+class Grips:
+    """Points of the body held at fixed world points (loop closures; each a ball joint, 3 constraint rows), and an
+    optional bar (a fixed capsule) the body's sphere proxies collide with.
+
+    Each grip's path to the root must meet the others' only at the root (the two arms of a humanoid)."""
+
+    body: np.ndarray                  #: (G,) spec body of each grip, G <= 2
+    point: np.ndarray                 #: (G, 3) grip point in that body's frame [m]
+    anchor: np.ndarray                #: (G, 3) world point it is held at [m]
+    bar_from: np.ndarray | None = None   #: (3,) one end of the bar's axis (world) [m]
+    bar_to: np.ndarray | None = None     #: (3,) its other end [m]
+    bar_radius: float = 0.0              #: [m]
+
+    def validate(self, spec: ModelSpec) -> None:
+        G = len(self.body)
+        if not 1 <= G <= 2:
+            raise ValueError(f"Grips: 1 or 2 grips are supported, got {G}")
+        if np.shape(self.point) != (G, 3) or np.shape(self.anchor) != (G, 3):
+            raise ValueError("Grips.point and Grips.anchor must have shape (G, 3)")
+        if any(not 0 < b < spec.num_bodies for b in self.body):
+            raise ValueError(f"Grips.body must name non-root bodies, got {list(self.body)}")
+        paths = [grip_path(spec, b) for b in self.body]
+        if G == 2 and set(paths[0]) & set(paths[1]):
+            raise ValueError("Grips: the two grips' paths to the root must meet only at the root")
+
+
+def grip_path(spec: ModelSpec, body: int) -> list[int]:
+    """Bodies from the root's child down to ``body`` (the root excluded)."""
+    path = []
+    while body > 0:
+        path.append(int(body))
+        body = int(spec.parent[body])
+    return path[::-1]
 
 
 def sphere_proxies(spec: ModelSpec):
@@ -152,12 +197,16 @@ def self_collision_pairs(spec: ModelSpec, bodies, radii, world_centres):
 class Model:
     """Static model on the device: tree, inertias, joints, geoms, plus tunable parameters (fields)."""
 
-    def __init__(self, spec: ModelSpec, params: SimParams | None = None, requires_grad: bool = False):
+    def __init__(self, spec: ModelSpec, params: SimParams | None = None, requires_grad: bool = False,
+                 grips: Grips | None = None):
         runtime.ensure_init()
         spec.validate()
         self.spec = spec
         self.params = params or SimParams()
         self.params.validate()
+        if grips is not None:
+            grips.validate(spec)
+        self.grips = grips
         self.generation = runtime.generation()
         real = runtime.real()
         nb, ng = spec.num_bodies, len(spec.geom_body)
@@ -185,6 +234,7 @@ class Model:
         # requires_grad: gradients of the differentiable parameters only (max_torque, mass_scale); the per-body
         # masses, inertias and damping have none, so the adjoints skip their per-body atomic accumulations
         self.damping, self.friction = ti.field(real, nb), ti.field(real, nb)
+        self.armature, self.stiffness = ti.field(real, nb), ti.field(real, nb)
         self.max_torque = ti.field(real, nb, needs_grad=requires_grad)
         self.mass = ti.field(real, nb)
         self.com = ti.Vector.field(3, real, nb)
@@ -213,6 +263,8 @@ class Model:
         self.has_upper.from_numpy(np.isfinite(spec.joint_upper).astype(np.int32))
         self.damping.from_numpy(spec.joint_damping.astype(fnp))
         self.friction.from_numpy(spec.joint_friction.astype(fnp))
+        self.armature.from_numpy(spec.joint_armature.astype(fnp))
+        self.stiffness.from_numpy(spec.joint_stiffness.astype(fnp))
         self.max_torque.from_numpy(spec.joint_max_torque.astype(fnp))
         self.mass.from_numpy(spec.body_mass.astype(fnp))
         self.com.from_numpy(spec.body_com.astype(fnp))
@@ -237,11 +289,40 @@ class Model:
         self.sphere_pos = ti.Vector.field(3, real, max(len(bodies), 1))
         self.sphere_radius = ti.field(real, max(len(bodies), 1))
         self.pair = ti.Vector.field(2, ti.i32, max(len(pairs), 1))
-        if len(pairs):
+        if len(bodies):
             self.sphere_body.from_numpy(bodies.astype(np.int32))
             self.sphere_pos.from_numpy(centres.astype(fnp))
             self.sphere_radius.from_numpy(radii.astype(fnp))
+        if len(pairs):
             self.pair.from_numpy(pairs)
+        self._init_grips(grips, bodies)
+
+    def _init_grips(self, grips: Grips | None, sphere_bodies: np.ndarray) -> None:
+        """Grip fields and the static paths of the grips' loop closures (see ``Simulator._grip_*``)."""
+        real, fnp = runtime.real(), runtime.numpy_real()
+        G = 0 if grips is None else len(grips.body)
+        self.num_grips = G
+        self.grip_bodies = [] if grips is None else [int(b) for b in grips.body]
+        self.grip_paths = [grip_path(self.spec, b) for b in self.grip_bodies]
+        self.grip_point = ti.Vector.field(3, real, max(G, 1))
+        self.grip_anchor = ti.Vector.field(3, real, max(G, 1))
+        if G:
+            self.grip_point.from_numpy(np.asarray(grips.point, dtype=fnp))
+            self.grip_anchor.from_numpy(np.asarray(grips.anchor, dtype=fnp))
+        self.has_bar = grips is not None and grips.bar_from is not None and grips.bar_radius > 0
+        # the bar touches every sphere proxy but those of the gripping bodies (the hands close around it)
+        self.bar_spheres = [i for i, b in enumerate(sphere_bodies) if int(b) not in self.grip_bodies] \
+            if self.has_bar else []
+        self.num_bar_spheres = len(self.bar_spheres)
+        self.bar_sphere = ti.field(ti.i32, max(self.num_bar_spheres, 1))
+        self.bar_from = ti.Vector.field(3, real, ())
+        self.bar_to = ti.Vector.field(3, real, ())
+        self.bar_radius = ti.field(real, ())
+        if self.has_bar:
+            self.bar_sphere.from_numpy(np.array(self.bar_spheres, dtype=np.int32))
+            self.bar_from[None] = np.asarray(grips.bar_from, dtype=fnp).tolist()
+            self.bar_to[None] = np.asarray(grips.bar_to, dtype=fnp).tolist()
+            self.bar_radius[None] = float(grips.bar_radius)
 
     def reload_inertia(self, spec: ModelSpec) -> None:
         """Load masses, COMs, inertias and joint parameters of ``spec`` (same tree) into the fields."""
@@ -253,6 +334,8 @@ class Model:
         self.inertia.from_numpy(spec.body_inertia.astype(fnp))
         self.max_torque.from_numpy(spec.joint_max_torque.astype(fnp))
         self.damping.from_numpy(spec.joint_damping.astype(fnp))
+        self.armature.from_numpy(spec.joint_armature.astype(fnp))
+        self.stiffness.from_numpy(spec.joint_stiffness.astype(fnp))
         self.spec = spec
 
     def set_max_torque(self, values) -> None:

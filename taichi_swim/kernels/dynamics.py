@@ -90,6 +90,18 @@ class Simulator:
         self.corner_near = ti.field(ti.i32, (N, max(model.ng, 1) * 8))   # contact flags of the current step
         self.pair_touch = ti.field(ti.i32, (N, max(model.num_pairs, 1)))
         self.sphere_c = ti.Vector.field(3, real, (N, max(model.num_spheres, 1)))   # world sphere centres
+        # grips (loop closures): per test force k (3 per grip) its bias change along the grip's path, the root's,
+        # and the grip points' acceleration response; the free grip accelerations; the solved grip forces; and
+        # the corrections they make to the joint biases u and the root's bias force
+        G, C = model.num_grips, 3 * model.num_grips
+        self.t_du = ti.field(real, (N, max(C, 1), nb), needs_grad=g)
+        self.t_dpn, self.t_dpf = (ti.Vector.field(3, real, (N, max(C, 1)), needs_grad=g) for _ in range(2))
+        self.t_resp = ti.Vector.field(3, real, (N, max(C, 1), max(G, 1)), needs_grad=g)
+        self.grip_free = ti.Vector.field(3, real, (N, max(G, 1)), needs_grad=g)  # reference minus free accel
+        self.grip_force = ti.Vector.field(3, real, (N, max(G, 1)), needs_grad=g)  # world force on each grip [N]
+        self.du = ti.field(real, (N, nb), needs_grad=g)
+        self.dpn, self.dpf = (ti.Vector.field(3, real, N, needs_grad=g) for _ in range(2))
+        self.bar_touch = ti.field(ti.i32, (N, max(model.num_bar_spheres, 1)))
         self.diag = ti.field(real, (N, 12))   # kinetic, potential, momentum (3), angular momentum (3), COM (3), mass
         self.refresh_every = 1 if water is None else int(water.refresh_every)
         self.has_water = water is not None
@@ -244,6 +256,16 @@ class Simulator:
                 else:
                     for k in range(8):
                         self.corner_near[e, g * 8 + k] = 0
+        if ti.static(m.has_bar):
+            a, z = m.bar_from[None], m.bar_to[None]
+            axis = z - a
+            for i in range(m.num_bar_spheres):
+                s = m.bar_sphere[i]
+                b = m.sphere_body[s]
+                c = self.pw[e, b] + mv(self.Rw[e, b], m.sphere_pos[s])
+                t = ti.min(ti.max((c - a).dot(axis) / axis.norm_sqr(), 0.0), 1.0)
+                rr = m.sphere_radius[s] + m.bar_radius[None]
+                self.bar_touch[e, i] = ti.cast((c - a - t * axis).norm_sqr() + 1e-12 < rr * rr, ti.i32)
         if ti.static(m.has_pairs):
             for i in range(m.num_spheres):
                 b = m.sphere_body[i]
@@ -299,8 +321,8 @@ class Simulator:
         rate = self.qd[t, e, m.v_off + j]
         tmax = m.max_torque[b]
         predicted = angle + dt * rate
-        tau = 0.0
-        arm = m.damping[b] * dt
+        tau = -m.stiffness[b] * predicted      # spring towards 0, implicit
+        arm = m.damping[b] * dt + m.stiffness[b] * dt * dt + m.armature[b]
         tau -= m.damping[b] * rate
         tau -= m.friction[b] * tanh(rate / m.params.friction_velocity)
         if ti.static(m.params.position_control):
@@ -391,7 +413,11 @@ class Simulator:
         aw = ti.Vector.zero(float, 3)
         av = ti.Vector.zero(float, 3)
         if ti.static(m.floating):
-            aw, av = solve_spd6(self.IA[e, 0], self.IB[e, 0], self.IC[e, 0], -self.pn[e, 0], -self.pf[e, 0])
+            pn, pf = self.pn[e, 0], self.pf[e, 0]
+            if ti.static(m.num_grips):
+                pn += self.dpn[e]
+                pf += self.dpf[e]
+            aw, av = solve_spd6(self.IA[e, 0], self.IB[e, 0], self.IC[e, 0], -pn, -pf)
             acc = mv(self.Rw[e, 0], av + self.w[e, 0].cross(self.v[e, 0]))   # classical, world frame
             for k in ti.static(range(3)):
                 self.qdd[e, k] = acc[k]
@@ -406,11 +432,155 @@ class Simulator:
         aw0, av0 = motion_to_child(self.E[e, b], self.r[e, b], self.aw[e, p], self.av[e, p])
         aw = aw0 + self.cw[e, b]
         av = av0 + self.cv[e, b]
-        acc = (self.u[e, b] - self.Uw[e, b].dot(aw) - self.Uv[e, b].dot(av)) / self.D[e, b]
+        u = self.u[e, b]
+        if ti.static(m.num_grips):
+            u += self.du[e, b]
+        acc = (u - self.Uw[e, b].dot(aw) - self.Uv[e, b].dot(av)) / self.D[e, b]
         sw, sv = self._joint_subspace(b)
         self.aw[e, b] = aw + sw * acc
         self.av[e, b] = av + sv * acc
         self.qdd[e, m.v_off + b - 1] = acc
+
+    # ------------------------------------------------------------------ grips (loop closures) and the bar
+    # Featherstone's loop closure on top of the ABA pass: once the articulated inertias are known, a unit world
+    # force at grip point k changes only the bias forces on the grip's path to the root (``_grip_test_up``), and
+    # the root's and the path bodies' accelerations follow (``_grip_test_down``): the columns of J M^-1 J^T at the
+    # grip points, M including the implicit joint terms. The grip forces solve J M^-1 J^T f = a_ref - a_free
+    # (``_grip_solve``), a_ref driving the grip's velocity and position error to zero with a time constant of
+    # ``grip_time_constant``; their bias changes (a sum of the test columns') then enter the accelerations pass.
+    @ti.func
+    def _grip_test_up(self, e, k):
+        """Test force k (unit world force along axis k % 3 at grip k // 3): bias changes on its path, root's."""
+        m = self.model
+        direction = ti.Vector([ti.cast(k % 3 == i, float) for i in ti.static(range(3))])
+        root_n = ti.Vector.zero(float, 3)
+        root_f = ti.Vector.zero(float, 3)
+        for h in ti.static(range(m.num_grips)):
+            path = ti.static(m.grip_paths[h])
+            gb = ti.static(path[-1])
+            force = mtv(self.Rw[e, gb], direction * ti.cast(k // 3 == h, float))
+            pn = -m.grip_point[h].cross(force)
+            pf = -force
+            for i in ti.static(range(len(path))):
+                b = ti.static(path[len(path) - 1 - i])
+                sw, sv = self._joint_subspace(b)
+                du = -(sw.dot(pn) + sv.dot(pf))
+                self.t_du[e, k, b] = du
+                inv_d = 1.0 / self.D[e, b]
+                pn, pf = force_to_parent(self.E[e, b], self.r[e, b], pn + self.Uw[e, b] * (du * inv_d),
+                                         pf + self.Uv[e, b] * (du * inv_d))
+            root_n += pn
+            root_f += pf
+        self.t_dpn[e, k] = root_n
+        self.t_dpf[e, k] = root_f
+
+    @ti.func
+    def _grip_root_acc(self, e, pn, pf):
+        """Root acceleration (angular, linear; body frame) under root bias force (pn, pf)."""
+        aw = ti.Vector.zero(float, 3)
+        av = ti.Vector.zero(float, 3)
+        if ti.static(self.model.floating):
+            aw, av = solve_spd6(self.IA[e, 0], self.IB[e, 0], self.IC[e, 0], -pn, -pf)
+        return aw, av
+
+    @ti.func
+    def _grip_test_down(self, e, k):
+        """Acceleration of every grip point (world) caused by test force k (no velocity terms)."""
+        m = self.model
+        aw0, av0 = self._grip_root_acc(e, self.t_dpn[e, k], self.t_dpf[e, k])
+        for h in ti.static(range(m.num_grips)):
+            path = ti.static(m.grip_paths[h])
+            aw, av = aw0, av0
+            for b in ti.static(path):
+                aw, av = motion_to_child(self.E[e, b], self.r[e, b], aw, av)
+                acc = (self.t_du[e, k, b] - self.Uw[e, b].dot(aw) - self.Uv[e, b].dot(av)) / self.D[e, b]
+                sw, sv = self._joint_subspace(b)
+                aw = aw + sw * acc
+                av = av + sv * acc
+            gb = ti.static(path[-1])
+            self.t_resp[e, k, h] = mv(self.Rw[e, gb], av + aw.cross(m.grip_point[h]))
+
+    @ti.func
+    def _grip_free(self, e):
+        """Per grip: the reference acceleration (drift correction) minus the unconstrained one, world [m/s²]."""
+        m = self.model
+        tc = ti.max(m.params.grip_time_constant, 2.0 * m.params.dt)
+        aw0, av0 = self._grip_root_acc(e, self.pn[e, 0], self.pf[e, 0])
+        for h in ti.static(range(m.num_grips)):
+            path = ti.static(m.grip_paths[h])
+            aw, av = aw0, av0
+            for b in ti.static(path):
+                aw, av = motion_to_child(self.E[e, b], self.r[e, b], aw, av)
+                aw = aw + self.cw[e, b]
+                av = av + self.cv[e, b]
+                acc = (self.u[e, b] - self.Uw[e, b].dot(aw) - self.Uv[e, b].dot(av)) / self.D[e, b]
+                sw, sv = self._joint_subspace(b)
+                aw = aw + sw * acc
+                av = av + sv * acc
+            gb = ti.static(path[-1])
+            c = m.grip_point[h]
+            R, w, v = self.Rw[e, gb], self.w[e, gb], self.v[e, gb]
+            acc_free = mv(R, av + aw.cross(c) + w.cross(v + w.cross(c)))
+            vel = mv(R, v + w.cross(c))
+            err = self.pw[e, gb] + mv(R, c) - m.grip_anchor[h]
+            self.grip_free[e, h] = -vel * (2.0 / tc) - err / (tc * tc) - acc_free
+
+    @ti.func
+    def _grip_solve(self, e):
+        """Grip forces from the response columns, then their bias changes ``du``, ``dpn``, ``dpf``."""
+        m = self.model
+        eps = m.params.grip_compliance
+        f0 = ti.Vector.zero(float, 3)
+        f1 = ti.Vector.zero(float, 3)
+        if ti.static(m.num_grips == 1):
+            K = ti.Matrix([[self.t_resp[e, j, 0][i] + (eps if i == j else 0.0) for j in ti.static(range(3))]
+                           for i in ti.static(range(3))])
+            f0 = mv(K.inverse(), self.grip_free[e, 0])
+        else:
+            # [[A, B], [B^T, C]]: A, C the grips' own responses, B grip 0's response to forces at grip 1
+            A = ti.Matrix([[self.t_resp[e, j, 0][i] + (eps if i == j else 0.0) for j in ti.static(range(3))]
+                           for i in ti.static(range(3))])
+            B = ti.Matrix([[self.t_resp[e, 3 + j, 0][i] for j in ti.static(range(3))] for i in ti.static(range(3))])
+            C = ti.Matrix([[self.t_resp[e, 3 + j, 1][i] + (eps if i == j else 0.0) for j in ti.static(range(3))]
+                           for i in ti.static(range(3))])
+            f0, f1 = solve_spd6(sym(A), B, sym(C), self.grip_free[e, 0], self.grip_free[e, 1])
+            self.grip_force[e, 1] = f1
+        self.grip_force[e, 0] = f0
+        fs = [f0[0], f0[1], f0[2], f1[0], f1[1], f1[2]]
+        dpn = ti.Vector.zero(float, 3)
+        dpf = ti.Vector.zero(float, 3)
+        for k in ti.static(range(3 * m.num_grips)):
+            lam = fs[k]
+            dpn += lam * self.t_dpn[e, k]
+            dpf += lam * self.t_dpf[e, k]
+        self.dpn[e] = dpn
+        self.dpf[e] = dpf
+        for b in ti.static(range(1, m.nb)):
+            du = 0.0
+            for h in ti.static(range(m.num_grips)):
+                if ti.static(b in m.grip_paths[h]):
+                    for i in ti.static(range(3)):
+                        du += fs[3 * h + i] * self.t_du[e, 3 * h + i, b]
+            self.du[e, b] = du
+
+    @ti.func
+    def _bar_contact(self, e, i):
+        """Penalty contact of bar-sphere i (an index into ``bar_sphere``) with the bar capsule."""
+        m = self.model
+        s = m.bar_sphere[i]
+        b = m.sphere_body[s]
+        c = self.pw[e, b] + mv(self.Rw[e, b], m.sphere_pos[s])
+        a, z = m.bar_from[None], m.bar_to[None]
+        axis = z - a
+        t = ti.min(ti.max((c - a).dot(axis) / axis.norm_sqr(), 0.0), 1.0)
+        d = c - (a + t * axis)
+        dist = ti.sqrt(d.norm_sqr() + 1e-12)
+        pen = m.sphere_radius[s] + m.bar_radius[None] - dist
+        n = d / dist
+        vn = self._point_velocity(e, b, c).dot(n)
+        f = ti.max(m.params.bar_stiffness * pen - m.params.bar_damping * vn, 0.0) * n
+        self.ext_f[e, b] += f
+        self.ext_t[e, b] += (c - self.pw[e, b]).cross(f)
 
     @ti.func
     def _integrate_dof(self, t, e, k):
@@ -466,6 +636,10 @@ class Simulator:
             for k in range(m.num_pairs):
                 if self.pair_touch[e, k]:
                     self._self_collision_pair(e, k)
+        if ti.static(m.has_bar):
+            for i in range(m.num_bar_spheres):
+                if self.bar_touch[e, i]:
+                    self._bar_contact(e, i)
 
     @ti.kernel
     def _fast_kinematics_forces(self, t: ti.i32):
@@ -490,6 +664,18 @@ class Simulator:
                 self._aba_init(t, e, b)
             for i in range(m.nb - 1):
                 self._aba_body(e, m.nb - 1 - i)
+            if ti.static(m.num_grips):
+                self._grips_env(e)
+
+    @ti.func
+    def _grips_env(self, e):
+        """One env's grip forces and their bias changes, serially (fast path and its recompute)."""
+        for k in range(3 * self.model.num_grips):
+            self._grip_test_up(e, k)
+        for k in range(3 * self.model.num_grips):
+            self._grip_test_down(e, k)
+        self._grip_free(e)
+        self._grip_solve(e)
 
     @ti.func
     def _accelerations_integrate_env(self, t, e):
@@ -596,16 +782,21 @@ class Simulator:
         m = self.model
         corners = ti.static(m.ng * 8 if m.params.floor else 0)
         pairs = ti.static(m.num_pairs if m.has_pairs else 0)
+        bars = ti.static(m.num_bar_spheres)
         ti.loop_config(serialize=self.serial_levels)
-        for e, c in ti.ndrange(self.N, corners + pairs):
+        for e, c in ti.ndrange(self.N, corners + pairs + bars):
             if c < corners:
                 if ti.static(m.params.floor):
                     if self.corner_near[e, c]:
                         self._floor_contact_corner(e, c // 8, c % 8)
-            else:
+            elif c < corners + pairs:
                 if ti.static(m.has_pairs):
                     if self.pair_touch[e, c - corners]:
                         self._self_collision_pair(e, c - corners)
+            else:
+                if ti.static(m.has_bar):
+                    if self.bar_touch[e, c - corners - pairs]:
+                        self._bar_contact(e, c - corners - pairs)
 
     @ti.kernel
     def k_water(self, t: ti.i32):
@@ -628,6 +819,24 @@ class Simulator:
             ti.loop_config(serialize=self.serial_levels)
             for e, i in ti.ndrange(self.N, counts[k]):
                 self._aba_body(e, self.model.level_body[level - k, i])
+
+    @ti.kernel
+    def k_grips(self):
+        """Grip forces: the test columns' bias changes, their responses, the free accelerations, the solve (one
+        loop each; each reads only what earlier loops and kernels wrote)."""
+        C = ti.static(3 * self.model.num_grips)
+        ti.loop_config(serialize=self.serial_levels)
+        for e, k in ti.ndrange(self.N, C):
+            self._grip_test_up(e, k)
+        ti.loop_config(serialize=self.serial_levels)
+        for e, k in ti.ndrange(self.N, C):
+            self._grip_test_down(e, k)
+        ti.loop_config(serialize=self.serial_levels)
+        for e in range(self.N):
+            self._grip_free(e)
+        ti.loop_config(serialize=self.serial_levels)
+        for e in range(self.N):
+            self._grip_solve(e)
 
     @ti.kernel
     def k_accelerations_integrate(self, t: ti.i32):
@@ -653,7 +862,7 @@ class Simulator:
         those with an adjoint (the contact flags come from the fast recompute then)."""
         m = self.model
         launches = [(self.k_kinematics, (t,))]
-        if m.params.floor or m.has_pairs:
+        if m.params.floor or m.has_pairs or m.has_bar:
             if not adjoint:
                 launches.append((self.k_mark_contacts, ()))
             launches.append((self.k_contacts, ()))
@@ -665,6 +874,8 @@ class Simulator:
         for d in range(m.num_levels - 1, 0, -ABA_LEVELS_PER_LAUNCH):
             counts = [len(m.levels[d - k]) if d - k > 0 else 0 for k in range(ABA_LEVELS_PER_LAUNCH)]
             launches.append((self.k_aba_levels, (d, counts)))
+        if m.num_grips:
+            launches.append((self.k_grips, ()))
         launches.append((self.k_accelerations_integrate, (t,)))
         if self.water is not None and self.water.has_grid:
             launches.extend(self.water.step_launches(t, m.params.dt))
@@ -688,10 +899,23 @@ class Simulator:
                 f.grad[e, b] = ti.Vector.zero(float, 3)
             for f in ti.static(self._intermediate_matrix_fields()):
                 f.grad[e, b] = ti.Matrix.zero(float, 3, 3)
-            for f in ti.static([self.D, self.u, self.tauj, self.arm]):
+            for f in ti.static([self.D, self.u, self.tauj, self.arm, self.du]):
                 f.grad[e, b] = 0.0
         for k in range(self.model.nv):
             self.qdd.grad[e, k] = 0.0
+        if ti.static(self.model.num_grips):
+            for k in range(3 * self.model.num_grips):
+                self.t_dpn.grad[e, k] = ti.Vector.zero(float, 3)
+                self.t_dpf.grad[e, k] = ti.Vector.zero(float, 3)
+                for b in range(self.model.nb):
+                    self.t_du.grad[e, k, b] = 0.0
+                for h in range(self.model.num_grips):
+                    self.t_resp.grad[e, k, h] = ti.Vector.zero(float, 3)
+            for h in range(self.model.num_grips):
+                self.grip_free.grad[e, h] = ti.Vector.zero(float, 3)
+                self.grip_force.grad[e, h] = ti.Vector.zero(float, 3)
+            self.dpn.grad[e] = ti.Vector.zero(float, 3)
+            self.dpf.grad[e] = ti.Vector.zero(float, 3)
 
     def _intermediate_vector_fields(self):
         return [self.r, self.pw, self.w, self.v, self.cw, self.cv, self.pn, self.pf, self.Uw, self.Uv, self.aw,

@@ -52,6 +52,14 @@ class ModelSpec:
     geom_names: list[str] = field(default_factory=list)  #: (ng,) URDF link each geom came from
     root_pos: np.ndarray = field(default_factory=lambda: np.zeros(3))   #: initial/fixed root position
     root_rot: np.ndarray = field(default_factory=lambda: np.eye(3))     #: initial/fixed root orientation
+    joint_armature: np.ndarray | None = None   #: (nb,) kg·m² added to each joint's inertia (rotor); None: zeros
+    joint_stiffness: np.ndarray | None = None  #: (nb,) N·m/rad spring towards angle 0; None: zeros
+
+    def __post_init__(self):
+        nb = len(self.parent)
+        self.joint_armature = np.zeros(nb) if self.joint_armature is None else np.asarray(self.joint_armature, float)
+        self.joint_stiffness = (np.zeros(nb) if self.joint_stiffness is None
+                                else np.asarray(self.joint_stiffness, float))
 
     @property
     def num_bodies(self) -> int:
@@ -85,7 +93,7 @@ class ModelSpec:
         nb, ng = self.num_bodies, len(self.geom_body)
         shapes = {"parent": (nb,), "joint_type": (nb,), "joint_pos": (nb, 3), "joint_rot": (nb, 3, 3),
                   "joint_axis": (nb, 3), "joint_lower": (nb,), "joint_upper": (nb,), "joint_damping": (nb,),
-                  "joint_friction": (nb,), "joint_max_torque": (nb,), "body_mass": (nb,), "body_com": (nb, 3),
+                  "joint_friction": (nb,), "joint_max_torque": (nb,), "joint_armature": (nb,), "joint_stiffness": (nb,), "body_mass": (nb,), "body_com": (nb, 3),
                   "body_inertia": (nb, 3, 3), "geom_type": (ng,), "geom_pos": (ng, 3), "geom_rot": (ng, 3, 3),
                   "geom_half": (ng, 3), "geom_volume": (ng,)}
         for name, shape in shapes.items():
@@ -98,6 +106,10 @@ class ModelSpec:
             raise ValueError("body 0 must be the root (ROOT_FREE or ROOT_FIXED)")
         if any(t not in (REVOLUTE, PRISMATIC) for t in self.joint_type[1:]):
             raise ValueError("non-root bodies must have REVOLUTE or PRISMATIC joints")
+        for name in ("joint_armature", "joint_stiffness", "joint_damping"):
+            value = getattr(self, name)
+            if np.any(value < 0) or not np.all(np.isfinite(value)):
+                raise ValueError(f"ModelSpec.{name} must be finite and non-negative")
         if np.any(self.body_mass < 0) or not np.all(np.isfinite(self.body_mass)):
             raise ValueError("ModelSpec.body_mass must be finite and non-negative")
         if np.any(np.abs(np.linalg.norm(self.joint_axis[1:], axis=1) - 1) > 1e-6):
