@@ -1,9 +1,10 @@
 """Settings of ``python -m taichi_swim.train``: one dataclass per section, read from flags by tyro.
 
-``TrainConfig`` holds the sections ``run`` (run-wide: algorithm, env, env count, budget, seed, networks, output),
-``ppo`` (``PPOConfig``), ``shac`` (``SHACConfig``) and ``hybrid`` (``HybridConfig``). tyro turns every field into a
-flag whose help is the field's docstring: run-wide ones are plain (``--env-name``, ``--seed``), the others carry
-their section (``--ppo.clip-param``, ``--shac.horizon``, ``--hybrid.pretrain-steps``). The course assignment's PPO
+``TrainConfig`` holds the sections ``run`` (run-wide: algorithm, env, env count, budget, seed, networks, output,
+evaluation protocol), ``ppo`` (``PPOConfig``), ``shac`` (``SHACConfig``), ``hybrid`` (``HybridConfig``), ``ddpg``
+(``DDPGConfig``) and ``a2c`` (``A2CConfig``). tyro turns every field into a flag whose help is the field's docstring:
+run-wide ones are plain (``--env-name``, ``--seed``), the others carry their section (``--ppo.clip-param``,
+``--shac.horizon``, ``--hybrid.pretrain-steps``, ``--ddpg.buffer-size``, ``--a2c.n-steps``). The course assignment's PPO
 flags are aliases: ``--num-processes`` (``--num-envs``), ``--num-steps``, ``--lr``, ``--entropy-coef``,
 ``--ppo-epoch``, ``--num-mini-batch``, ``--clip-param`` (``--ppo.*``) and ``--using-torque-ctrl 1|0``
 (``--control-mode torque|position``).
@@ -12,6 +13,10 @@ A run-wide setting exists once, in ``RunConfig``; ``TrainConfig.resolved`` copie
 trainers read it (``RUN_WIDE``). ``--config FILE`` (JSON or TOML) takes the same settings: run-wide keys at the top
 (or in a ``run`` table), the others in ``ppo``, ``shac`` and ``hybrid`` tables. Precedence: defaults < resumed
 checkpoint < file < flags. Checkpoints store ``TrainConfig.sections()``: ``dataclasses.asdict`` of each section.
+
+``--preset thesis`` (``PRESETS``) sets the thesis's settings under the file and the flags (defaults < resumed
+checkpoint < preset < file < flags): its evaluation protocol for every algorithm (a test round of 5 episodes every
+25 training episodes) and, for ddpg and a2c, its trainers' settings.
 """
 from __future__ import annotations
 
@@ -29,12 +34,14 @@ from typing import Annotated, Literal
 
 import tyro
 
+from .a2c import A2CConfig
+from .ddpg import DDPGConfig
 from .hybrid import HybridConfig
 from .ppo import PPOConfig, require
 from .shac import SHACConfig
 
 DEFAULT_ENV = "taichi_swim/HumanoidFloat-v0"
-ALGOS = ("ppo", "shac", "hybrid")
+ALGOS = ("ppo", "shac", "hybrid", "ddpg", "a2c")
 ALGO_ALIASES = {"grad": "shac"}
 CONTROL_MODES = {1: "torque", 0: "position"}         # --using-torque-ctrl 1|0
 # the course handout's id of the float task
@@ -43,6 +50,22 @@ ENV_ALIASES = {"HumanoidSwimmerEnv-v1": DEFAULT_ENV}
 TORQUE_CONTROL_BY_DEFAULT = {DEFAULT_ENV, "taichi_swim/HumanoidSwimForward-v0"}
 # run-wide settings that the trainers read from their own config: TrainConfig.resolved copies them there
 RUN_WIDE = ("num_envs", "num_env_steps", "seed", "use_linear_lr_decay", "hidden_sizes", "activation")
+# env steps of a run when --num-env-steps is unset
+DEFAULT_ENV_STEPS = {"ppo": PPOConfig.num_env_steps, "hybrid": PPOConfig.num_env_steps,
+                     "shac": SHACConfig.num_env_steps, "ddpg": DDPGConfig.num_env_steps,
+                     "a2c": A2CConfig.num_env_steps}
+# --preset NAME: settings per algorithm ("*": every algorithm), {section: {key: value}}, applied under file and flags
+THESIS_PROTOCOL = {"eval_every_episodes": 25, "eval_episodes_per_round": 5}
+PRESETS = {"thesis": {
+    "*": {"run": THESIS_PROTOCOL},
+    # one hidden layer of 300 ReLU units (actor and critic), tanh actor output scaled to the bounds (always),
+    # lr 1e-3, gamma 0.99, soft target factor 0.995 (tau 0.005), buffer 1000, minibatch 100, 100000 random steps
+    "ddpg": {"run": {"num_envs": 1, "hidden_sizes": [300], "activation": "relu", "use_linear_lr_decay": False},
+             "ddpg": {"lr": 1e-3, "gamma": 0.99, "tau": 0.005, "buffer_size": 1000, "batch_size": 100,
+                      "learning_starts": 100_000, "train_freq": 1, "gradient_steps": 1}},
+    # OpenAI Baselines' A2C (SB3's defaults) on 8 parallel envs
+    "a2c": {"run": {"num_envs": 8}},
+}}
 
 
 class ConfigError(ValueError):
@@ -57,14 +80,16 @@ def _alias(*flags: str):
 class RunConfig:
     """Run-wide settings: what to train on, for how long, and where the outputs go."""
 
-    algo: Literal["ppo", "shac", "hybrid", "grad"] = "hybrid"
-    """ppo, shac (policy gradients through the differentiable simulator; grad: same) or hybrid (shac, then ppo)"""
+    algo: Literal["ppo", "shac", "hybrid", "grad", "ddpg", "a2c"] = "hybrid"
+    """ppo, shac (policy gradients through the differentiable simulator; grad: same), hybrid (shac, then ppo), ddpg
+    or a2c (Stable-Baselines3's)"""
     env_name: str = DEFAULT_ENV
     """gymnasium id of the task ('module:Id' imports module first)"""
     num_envs: Annotated[int, _alias("--num-processes")] = 64
     """number of parallel envs (of the hybrid's ppo phase; its shac phase: --hybrid.pretrain-num-envs)"""
     num_env_steps: int | None = None
-    """env steps of the whole run, all envs together (unset: 2500000 for ppo and hybrid, 1000000 for shac)"""
+    """env steps of the whole run, all envs together (unset: 2500000 for ppo, hybrid and a2c, 1000000 for shac and
+    ddpg)"""
     seed: int = 1
     """seed of torch and of the env resets (the final evaluation resets with seed + 10000)"""
     use_linear_lr_decay: bool = True
@@ -84,6 +109,13 @@ class RunConfig:
     """directory for checkpoints, logs, TensorBoard events and the learning curve"""
     eval_episodes: int = 10
     """episodes of the deterministic evaluation at the end (0: none)"""
+    eval_every_episodes: int = 0
+    """training episodes between test rounds of deterministic episodes during training, logged beside the training
+    returns and saved in returns.npz (0: no test rounds; the thesis: 25)"""
+    eval_episodes_per_round: int = 5
+    """test episodes per round, each from the env's random start pose"""
+    eval_video: bool = False
+    """record each test round (its episodes one after the other) to <save-dir>/videos/test_ep{episode:07d}.mp4"""
     checkpoint_every: int = 10
     """iterations between checkpoints ckpt_{iteration:06d}.pt (0: only latest.pt and final.pt at the end)"""
     video_every: int = 0
@@ -124,8 +156,12 @@ class RunConfig:
         require("num_envs", self.num_envs, self.num_envs >= 1, "must be a positive integer")
         require("num_env_steps", self.num_env_steps, self.num_env_steps is None or self.num_env_steps >= 1,
                 "must be a positive integer")
-        for name in ("eval_episodes", "checkpoint_every", "video_every"):
+        for name in ("eval_episodes", "checkpoint_every", "video_every", "eval_every_episodes"):
             require(name, getattr(self, name), getattr(self, name) >= 0, "must be >= 0")
+        require("eval_episodes_per_round", self.eval_episodes_per_round, self.eval_episodes_per_round >= 1,
+                "must be >= 1")
+        require("eval_video", self.eval_video, not self.eval_video or self.eval_every_episodes > 0,
+                "needs eval_every_episodes > 0 (the test rounds it records)")
         require("log_interval", self.log_interval, self.log_interval >= 1, "must be >= 1")
         require("threads", self.threads, self.threads is None or self.threads >= 1, "must be >= 1")
         require("env_workers", self.env_workers, self.env_workers is None or self.env_workers >= 1,
@@ -176,32 +212,63 @@ class SHACSettings(SHACConfig):
     activation: tyro.conf.Suppress[str] = SHACConfig.activation
 
 
-SECTIONS = {"run": RunConfig, "ppo": PPOSettings, "shac": SHACSettings, "hybrid": HybridConfig}
+@dataclass
+class DDPGSettings(DDPGConfig):
+    """DDPG hyperparameters (Stable-Baselines3's DDPG)."""
+
+    num_envs: tyro.conf.Suppress[int] = DDPGConfig.num_envs
+    num_env_steps: tyro.conf.Suppress[int] = DDPGConfig.num_env_steps
+    seed: tyro.conf.Suppress[int] = DDPGConfig.seed
+    use_linear_lr_decay: tyro.conf.Suppress[bool] = DDPGConfig.use_linear_lr_decay
+    hidden_sizes: tyro.conf.Suppress[tuple[int, ...]] = DDPGConfig.hidden_sizes
+    activation: tyro.conf.Suppress[str] = DDPGConfig.activation
+
+
+@dataclass
+class A2CSettings(A2CConfig):
+    """A2C hyperparameters (Stable-Baselines3's A2C)."""
+
+    num_envs: tyro.conf.Suppress[int] = A2CConfig.num_envs
+    num_env_steps: tyro.conf.Suppress[int] = A2CConfig.num_env_steps
+    seed: tyro.conf.Suppress[int] = A2CConfig.seed
+    use_linear_lr_decay: tyro.conf.Suppress[bool] = A2CConfig.use_linear_lr_decay
+    hidden_sizes: tyro.conf.Suppress[tuple[int, ...]] = A2CConfig.hidden_sizes
+    activation: tyro.conf.Suppress[str] = A2CConfig.activation
+
+
+SECTIONS = {"run": RunConfig, "ppo": PPOSettings, "shac": SHACSettings, "hybrid": HybridConfig,
+            "ddpg": DDPGSettings, "a2c": A2CSettings}
+TRAINER_SECTIONS = ("ppo", "shac", "ddpg", "a2c")     # the sections the RUN_WIDE settings are copied into
 
 
 @dataclass
 class TrainConfig:
-    """Train a swimming policy with PPO, SHAC or SHAC-then-PPO (hybrid)."""
+    """Train a swimming policy with PPO, SHAC, SHAC-then-PPO (hybrid), DDPG or A2C."""
 
     config: str | None = None
-    """JSON or TOML file of settings: run-wide ones at the top, others in ppo, shac, hybrid tables"""
+    """JSON or TOML file of settings: run-wide ones at the top, others in ppo, shac, hybrid, ddpg, a2c tables"""
+    preset: Literal["thesis"] | None = None
+    """named settings under the file and the flags; thesis: the thesis's evaluation protocol (a test round of 5
+    episodes every 25 training episodes) and, for ddpg and a2c, its trainer settings"""
     resume: tyro.conf.FlagCreatePairsOff[bool] = False
     """continue from <save-dir>/latest.pt with its settings (--config and flags override them)"""
     run: tyro.conf.OmitArgPrefixes[RunConfig] = field(default_factory=RunConfig)
     ppo: PPOSettings = field(default_factory=PPOSettings)
     shac: SHACSettings = field(default_factory=SHACSettings)
     hybrid: HybridConfig = field(default_factory=HybridConfig)
+    ddpg: DDPGSettings = field(default_factory=DDPGSettings)
+    a2c: A2CSettings = field(default_factory=A2CSettings)
 
     def sections(self) -> dict[str, dict]:
         """``{section: dataclasses.asdict(section)}``: what checkpoints store as ``config``."""
         return {name: dataclasses.asdict(getattr(self, name)) for name in SECTIONS}
 
     def resolved(self) -> TrainConfig:
-        """Defaults that depend on other settings filled in, the ``RUN_WIDE`` settings copied into ``ppo`` and
-        ``shac``, and the checks across sections; ``ConfigError`` for an invalid combination."""
+        """Defaults that depend on other settings filled in, the ``RUN_WIDE`` settings copied into the
+        ``TRAINER_SECTIONS``, and the checks across sections; ``ConfigError`` for an invalid combination."""
         run = self.run
         taichi_env = run.env_name.startswith("taichi_swim/")
-        defaults = dict(num_env_steps=SHACConfig.num_env_steps if run.algo == "shac" else PPOConfig.num_env_steps,
+        defaults = dict(num_env_steps=DEFAULT_ENV_STEPS[run.algo],
                         env_workers=(os.cpu_count() or 1) if taichi_env else 1,
                         control_mode="torque" if run.env_name in TORQUE_CONTROL_BY_DEFAULT else None)
         try:
@@ -210,13 +277,13 @@ class TrainConfig:
                 require("env_workers", run.env_workers, taichi_env, f"must be 1 for {run.env_name} (not a "
                         "taichi_swim env)")
             shared = {name: getattr(run, name) for name in RUN_WIDE}
-            ppo, shac = dataclasses.replace(self.ppo, **shared), dataclasses.replace(self.shac, **shared)
+            trainers = {name: dataclasses.replace(getattr(self, name), **shared) for name in TRAINER_SECTIONS}
         except ValueError as exc:
             raise ConfigError(f"invalid setting: {exc}") from None
         if run.algo == "hybrid" and self.hybrid.pretrain_steps > run.num_env_steps:
             raise ConfigError(f"invalid setting: hybrid.pretrain_steps ({self.hybrid.pretrain_steps}) must be <= "
                               f"num_env_steps ({run.num_env_steps}) for algo hybrid")
-        return dataclasses.replace(self, run=run, ppo=ppo, shac=shac)
+        return dataclasses.replace(self, run=run, **trainers)
 
     @classmethod
     def from_saved(cls, config: dict, where: str = "checkpoint config") -> TrainConfig:
@@ -285,7 +352,7 @@ def apply(cfg: TrainConfig, values: dict[str, dict], where: str, check_run_wide:
 
 def read_config_file(path) -> dict[str, dict]:
     """``{section: {key: value}}`` of a JSON or TOML file (dashes in keys read as underscores); run-wide keys at the
-    top level or in a ``run`` table, the others in ``ppo``, ``shac`` and ``hybrid`` tables."""
+    top level or in a ``run`` table, the others in ``ppo``, ``shac``, ``hybrid``, ``ddpg`` and ``a2c`` tables."""
     path = Path(path)
     where = f"config file {path}"
     try:
@@ -310,12 +377,14 @@ def read_config_file(path) -> dict[str, dict]:
 
 
 def _launch_options(argv) -> argparse.Namespace:
-    """``--config``, ``--resume`` and ``--save-dir``, read before the other flags: they choose the defaults (file,
-    checkpoint) that the flags then override."""
+    """``--config``, ``--resume``, ``--save-dir``, ``--preset`` and ``--algo``, read before the other flags: they
+    choose the defaults (file, checkpoint, preset) that the flags then override."""
     parser = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
     parser.add_argument("--config")
     parser.add_argument("--resume", action="store_true")
     parser.add_argument("--save-dir")
+    parser.add_argument("--preset")
+    parser.add_argument("--algo")
     return parser.parse_known_args(argv)[0]
 
 
@@ -336,6 +405,9 @@ def parse_args(argv=None) -> TrainConfig:
         # the run goes on where it was read from, never where the checkpoint says it was written
         default = dataclasses.replace(default, run=dataclasses.replace(default.run, save_dir=str(save_dir)))
         saved_env = default.run.env_name
+    if launch.preset in PRESETS:        # another name: tyro refuses it below, naming the choices
+        algo = launch.algo or file_values.get("run", {}).get("algo") or default.run.algo
+        default = apply(default, preset_values(launch.preset, ALGO_ALIASES.get(algo, algo)), f"preset {launch.preset}")
     if file_values:
         default = apply(default, file_values, f"config file {launch.config}")
     cfg = tyro.cli(TrainConfig, args=argv, default=default, prog="python -m taichi_swim.train")
@@ -348,6 +420,16 @@ def parse_args(argv=None) -> TrainConfig:
         except UnknownEnvError as exc:
             raise ConfigError(str(exc)) from None
     return cfg.resolved()
+
+
+def preset_values(name: str, algo: str) -> dict[str, dict]:
+    """``{section: {key: value}}`` of preset ``name`` for ``algo``: its settings for every algorithm, then its
+    settings for ``algo``."""
+    values: dict[str, dict] = {}
+    for part in ("*", algo):
+        for section, settings in PRESETS[name].get(part, {}).items():
+            values.setdefault(section, {}).update(settings)
+    return values
 
 
 def init_taichi(precision: str | None, threads: int | None = None, default_threads: int | None = None,

@@ -27,7 +27,8 @@ def evaluate_policy(env, actor: GaussianActor, normalizer: ObsNormalizer, num_tr
                     seed: int | None = None, max_steps: int = 1_000_000) -> dict:
     """Run ``num_trajs`` complete episodes in the vector ``env`` (spread evenly over its envs).
 
-    Returns ``return_mean``, ``return_std``, ``length_mean``, ``returns`` (list) and, when the env's info has them,
+    Returns ``return_mean``, ``return_std``, ``length_mean``, ``returns`` and ``lengths`` (lists) and, when the env's
+    info has them,
     the per-step means of ``METRICS``. The normaliser is not updated. ``max_steps`` (vector steps) guards against
     envs that never end an episode.
     """
@@ -50,7 +51,7 @@ def evaluate_policy(env, actor: GaussianActor, normalizer: ObsNormalizer, num_tr
         raise RuntimeError(f"evaluation did not finish {num_trajs} episodes within {max_steps} steps")
     returns, lengths, sums = episodes.pop()
     result = dict(num_trajs=len(returns), return_mean=float(np.mean(returns)), return_std=float(np.std(returns)),
-                  length_mean=float(np.mean(lengths)), returns=returns)
+                  length_mean=float(np.mean(lengths)), returns=returns, lengths=lengths)
     result.update(sum_means(sums))
     return result
 

@@ -82,8 +82,10 @@ class RunLogger:
         return self.wall_offset + time.perf_counter() - self.t0
 
     def log(self, metrics: dict) -> None:
-        """Record one iteration's metrics (needs ``env_steps``; numbers go to TensorBoard)."""
-        row = dict(metrics, wall_time=round(self.wall_time, 3))
+        """Record one iteration's metrics (needs ``env_steps``; numbers go to TensorBoard; lists, such as the
+        per-episode ``episode_returns``, are left out)."""
+        row = {k: v for k, v in metrics.items() if not isinstance(v, (list, tuple))}
+        row["wall_time"] = round(self.wall_time, 3)
         new = [k for k in row if k not in self.columns]
         self.rows.append(row)
         if new:

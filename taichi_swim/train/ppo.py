@@ -334,7 +334,8 @@ class PPO(Trainer):
                        action_std=self.actor.log_std.exp().mean().item(), **stats,
                        blown_up_resets=buf["blown_up"], nonfinite_transitions=buf["nonfinite"],
                        skipped_batches=self.skipped_batches,
-                       skipped_minibatches=self.skipped_minibatches - skipped)
+                       skipped_minibatches=self.skipped_minibatches - skipped,
+                       episode_returns=buf["episode_returns"], episode_lengths=buf["episode_lengths"])
         if buf["nonfinite"]:
             log.warning("ppo iteration %d: refused the rollout: %d transitions with NaN or inf (skipped batches: %d)",
                         self.iteration, buf["nonfinite"], self.skipped_batches)

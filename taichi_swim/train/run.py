@@ -2,8 +2,10 @@
 
 ``main(argv)`` runs the command line (hybrid, torque control on ``taichi_swim/HumanoidFloat-v0`` without
 arguments; ``--help`` lists every setting). Writes to ``--save-dir``: ``ckpt_{iter:06d}.pt``, ``latest.pt``,
-``final.pt``, ``console_output.log``, ``progress.csv``, ``tb/`` and ``learning_curve.png``; ends with a
-deterministic evaluation of the final policy. Ctrl-C or SIGTERM stops it at the end of the current iteration with
+``final.pt``, ``console_output.log``, ``progress.csv``, ``tb/``, ``learning_curve.png``, ``returns.npz`` and
+``returns.png`` (the evaluation protocol, ``eval_protocol``: training returns, and test rounds with
+``--eval-every-episodes``, their videos in ``videos/`` with ``--eval-video``); ends with a deterministic evaluation
+of the final policy. Ctrl-C or SIGTERM stops it at the end of the current iteration with
 a checkpoint (``latest.pt``, for ``--resume``; a second one stops at once) and exit status 130 or 143. An env
 worker that dies or hangs stops it with a checkpoint of the last finished iteration, a message saying how to
 resume, and exit status 1. ``--resume`` refuses (exit 2, before any env worker starts) a checkpoint of another
@@ -24,10 +26,13 @@ import torch
 
 from taichi_swim.envs.make import UnknownEnvError, make_env, space_sizes
 from taichi_swim.envs.processes import WorkerError
-from taichi_swim.train.evaluation import evaluate_policy, format_evaluation, numpy_policy
+from taichi_swim.train.evaluation import evaluate_policy, evaluation_env_kwargs, format_evaluation, numpy_policy
 
+from .a2c import A2C
 from .checkpoint import CheckpointError, CheckpointManager, load_networks, set_rng_state
 from .config import ConfigError, TrainConfig, init_taichi, parse_args
+from .ddpg import DDPG
+from .eval_protocol import EvalProtocol, TestRounds
 from .hybrid import Hybrid
 from .logging_utils import RunLogger
 from .ppo import PPO
@@ -50,9 +55,25 @@ def record_video(env_id: str, env_kwargs: dict, policy, path) -> bool:
     return True
 
 
+def record_test_round(env_id: str, env_kwargs: dict):
+    """``TestRounds``'s ``record``: the round's episodes one after the other in one video with
+    ``taichi_swim.video.record_episode`` (imported on first use)."""
+    def record(policy, path, episodes: int, seed: int) -> dict:
+        from taichi_swim.video import record_episode
+
+        return record_episode(env_id, env_kwargs, policy, path, seed=seed, episodes=episodes)
+    return record
+
+
 def build_trainer(cfg: TrainConfig, env):
-    """``PPO``, ``SHAC`` or ``Hybrid`` for ``cfg.run.algo``; ``ConfigError`` if shac/hybrid get a plain env."""
+    """``PPO``, ``SHAC``, ``Hybrid``, ``DDPG`` or ``A2C`` for ``cfg.run.algo``; ``ConfigError`` if shac/hybrid get
+    a plain env, or ddpg/a2c one that Stable-Baselines3 cannot train on."""
     algo = cfg.run.algo
+    if algo in ("ddpg", "a2c"):
+        try:
+            return (DDPG if algo == "ddpg" else A2C)(env, getattr(cfg, algo))
+        except ValueError as exc:
+            raise ConfigError(f"algo {algo!r} on {cfg.run.env_name!r}: {exc}") from exc
     if algo in ("shac", "hybrid") and not hasattr(env.unwrapped, "run_async"):   # env workers are differentiable
         try:
             as_differentiable(env)
@@ -227,7 +248,26 @@ def _train(cfg: TrainConfig, env, resume=None) -> dict:
                 logger.print(f"warning: {resume[2]}")
             logger.print(f"resumed from {resume[0]} at step {trainer.global_step}, iteration {trainer.iteration}")
 
+        eval_kwargs = evaluation_env_kwargs(run.env_kwargs)
+        rounds = None
+        if run.eval_every_episodes:
+            rounds = TestRounds(trainer, run.env_name, eval_kwargs, run.eval_episodes_per_round,
+                                record_test_round(run.env_name, eval_kwargs) if run.eval_video else None,
+                                Path(run.save_dir) / "videos")
+        protocol = EvalProtocol(run.save_dir, run.eval_every_episodes, rounds, seed=run.seed + 20_000,
+                                start_step=resumed_from or 0)
+
         def callback(_phase_trainer, metrics):
+            returns, lengths = metrics.pop("episode_returns", []), metrics.pop("episode_lengths", [])
+            test = protocol.after_iteration(returns, lengths, metrics.pop("episode_env_steps", metrics["env_steps"]),
+                                            metrics["env_steps"], lambda: logger.wall_time)
+            if test:
+                logger.print(f"test round at training episode {test['test_episode']}: return "
+                             f"{test['test_return']:.3f} ± {test['test_return_std']:.3f} over "
+                             f"{run.eval_episodes_per_round} episodes" + (
+                                 f", head above water {100 * test['test_head_above_water']:.1f}% of steps"
+                                 if "test_head_above_water" in test else ""))
+            metrics.update(test)
             logger.log(metrics)
             it = trainer.iteration
             if (run.checkpoint_every and it % run.checkpoint_every == 0) or stop.signum is not None:
@@ -244,7 +284,7 @@ def _train(cfg: TrainConfig, env, resume=None) -> dict:
                 trainer.learn(callback)
         except TrainingStopped as exc:
             logger.print(str(exc))
-            logger.print(f"learning curve: {logger.plot()}")
+            logger.print(f"learning curve: {logger.plot()}, returns: {protocol.plot()}")
             raise
         except WorkerError as exc:      # the trainer holds the last finished iteration: keep it
             path = ckpts.save(trainer, saved_config)
@@ -256,13 +296,15 @@ def _train(cfg: TrainConfig, env, resume=None) -> dict:
         finally:
             if isinstance(trainer, Hybrid):
                 trainer.close()
+            if rounds is not None:
+                rounds.close()
         logger.print(f"saved {ckpts.save_final(trainer, saved_config)} at step {trainer.global_step}")
         result = {}
         if run.eval_episodes > 0:
             result = evaluate_policy(env, trainer.actor, trainer.obs_normalizer, run.eval_episodes,
                                      deterministic=True, seed=run.seed + 10_000)
             logger.print("deterministic evaluation: " + format_evaluation(result))
-        logger.print(f"learning curve: {logger.plot()}")
+        logger.print(f"learning curve: {logger.plot()}, returns: {protocol.save()} {protocol.plot()}")
     return result
 
 

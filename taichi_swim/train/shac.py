@@ -326,7 +326,8 @@ class SHAC(Trainer):
                        fps=steps / (time.perf_counter() - t0), lr=cfg.actor_lr * frac,
                        **episode_metrics(returns, lengths), actor_loss=roll["actor_loss"], critic_loss=critic_loss,
                        actor_grad_norm=grad_norm, target_value_mean=targets.mean().item(),
-                       blown_up_resets=roll["blown_up"], skipped_batches=self.skipped_batches)
+                       blown_up_resets=roll["blown_up"], skipped_batches=self.skipped_batches,
+                       episode_returns=returns, episode_lengths=lengths)
         metrics.update(sum_means(roll["reward_terms"]))
         return metrics
 

@@ -7,7 +7,9 @@ class Trainer:
 
     A subclass sets ``cfg`` (with ``num_env_steps`` and ``seed``), ``actor``, ``critic``, ``obs_normalizer``,
     ``start_step``, ``global_step`` and ``iteration``, and implements ``train_iteration`` (one rollout or window
-    and its update; returns the iteration's metrics) and ``reset_env(seed)``. ``STATE_MODULES`` names its further
+    and its update; returns the iteration's metrics, with the lists ``episode_returns`` and ``episode_lengths`` of
+    the training episodes finished in it, which the CLI takes out for the evaluation protocol before logging the
+    rest) and ``reset_env(seed)``. ``STATE_MODULES`` names its further
     attributes with a ``state_dict`` (optimisers, target critic, reward normaliser) saved and restored with it.
     """
 
