@@ -5,7 +5,8 @@ with these changes, as the thesis describes them:
   * the hands are bodies of their own (welded to the lower arms), each with a grip site at the hand sphere's centre;
   * a bar: a fixed capsule along y at z = 2.06 m (the thesis's HEIGHT), 2.4 m long, radius 0.02 m, with the two
     grip spots at y = -0.17 and +0.17 m (the hands' spacing in the model's zero pose);
-  * two connect equalities hold each hand's grip site at its spot on the bar (free to rotate, no sliding);
+  * two connect equalities hold each hand's grip site at its spot on the bar (free to rotate, no sliding), and
+    the gripping arms (hands and lower arms) do not collide with the bar;
   * the shoulder and elbow motors' gears raised from 25 to 100 (shoulders and elbows) (see docs/bar.md);
   * the two fixed tendons (hip-knee) are left out: they have no stiffness, limit or actuator and exert nothing.
 -->
@@ -112,6 +113,13 @@ with these changes, as the thesis describes them:
         </body>
     </worldbody>
 
+    <contact>
+        <!-- the hands close around the bar: no contact of the gripping arms with it -->
+        <exclude body1="bar" body2="right_hand"/>
+        <exclude body1="bar" body2="left_hand"/>
+        <exclude body1="bar" body2="right_lower_arm"/>
+        <exclude body1="bar" body2="left_lower_arm"/>
+    </contact>
     <equality>
         <connect name="right_grip" site1="right_grip" site2="bar_right_grip"/>
         <connect name="left_grip" site1="left_grip" site2="bar_left_grip"/>

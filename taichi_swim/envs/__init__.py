@@ -1,6 +1,6 @@
 """Gymnasium registration of the swimming tasks.
 
-``gymnasium.make("taichi_swim/HumanoidFloat-v0")`` gives a single env;
+``gymnasium.make("taichi_swim/HumanoidFloat-v0")`` gives a single env (the high bar: ``taichi_swim/HumanoidBar-v0``);
 ``gymnasium.make_vec(id, num_envs=N, vectorization_mode="vector_entry_point")`` the native batched one
 (``workers=W`` splits it over W processes, one Taichi thread each: ``ProcessVectorEnv``).
 """
@@ -24,5 +24,11 @@ for _id, _kwargs in [*TASKS.items(), *((alias, TASKS[target]) for alias, target 
                  vector_entry_point="taichi_swim.envs.processes:make_vector_env", kwargs=_kwargs,
                  max_episode_steps=None, disable_env_checker=False)
 
+BAR_TASK = "taichi_swim/HumanoidBar-v0"
+if BAR_TASK not in registry:
+    register(id=BAR_TASK, entry_point="taichi_swim.envs.bar:BarEnv",
+             vector_entry_point="taichi_swim.envs.processes:make_bar_vector_env", max_episode_steps=None,
+             disable_env_checker=False)
+
 __all__ = ["SwimConfig", "SwimEnv", "SwimVectorEnv", "ProcessVectorEnv", "make_env", "make_vector_env",
-           "REWARD_PRESETS", "REWARD_TERMS", "TASKS", "ALIASES"]
+           "REWARD_PRESETS", "REWARD_TERMS", "TASKS", "ALIASES", "BAR_TASK"]

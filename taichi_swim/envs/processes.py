@@ -50,7 +50,7 @@ def split(num_envs: int, workers: int) -> list[int]:
     return [base + (i < extra) for i in range(workers)]
 
 
-def _worker(conn, num_envs: int, kwargs: dict, arch: str, precision: str) -> None:
+def _worker(conn, num_envs: int, kwargs: dict, arch: str, precision: str, env_class=SwimVectorEnv) -> None:
     """Worker loop: build the env, then answer (command, payload) messages until 'close'.
 
     'run' calls ``fn(env, store, arg)`` for a payload ``(fn, arg)``; ``store`` is a dict that persists between
@@ -62,7 +62,7 @@ def _worker(conn, num_envs: int, kwargs: dict, arch: str, precision: str) -> Non
 
         torch.set_num_threads(1)
         runtime.init(arch, precision, num_threads=1)
-        env = SwimVectorEnv(num_envs, **kwargs)
+        env = env_class(num_envs, **kwargs)
         conn.send(("ok", (env.single_observation_space, env.single_action_space, env.metadata)))
     except Exception as exc:  # reported to the parent, which raises it
         conn.send(("error", (exc, traceback.format_exc())))
@@ -132,7 +132,7 @@ def merge_infos(infos: list[dict], sizes: list[int]) -> dict:
 class ProcessVectorEnv(VectorEnv):
     """``num_envs`` swimming humanoids stepped by ``workers`` processes (see the module docstring).
 
-    ``kwargs`` are ``SwimVectorEnv``'s (task, control mode, water ...). The workers use the arch and precision
+    ``kwargs`` are ``env_class``'s (``SwimVectorEnv``: task, control mode, water ...). The workers use the arch and precision
     of ``taichi_swim.runtime`` (initialised here with defaults if needed). Errors inside a worker (an invalid
     action, a bad config value) are raised here as the same exception, with the worker's traceback attached; a
     worker that dies or does not answer a command within ``worker_timeout`` seconds (None: wait for ever; building
@@ -141,7 +141,7 @@ class ProcessVectorEnv(VectorEnv):
     """
 
     def __init__(self, num_envs: int = 2, workers: int = 2, render_mode: str | None = None,
-                 worker_timeout: float | None = DEFAULT_TIMEOUT, **kwargs):
+                 worker_timeout: float | None = DEFAULT_TIMEOUT, env_class=SwimVectorEnv, **kwargs):
         if not (worker_timeout is None or worker_timeout > 0):
             raise ValueError(f"worker_timeout must be > 0 seconds or None, got {worker_timeout!r}")
         self.timeout, self._failure = worker_timeout, None
@@ -158,7 +158,7 @@ class ProcessVectorEnv(VectorEnv):
         for n in self.sizes:
             parent, child = ctx.Pipe()
             proc = ctx.Process(target=_worker, args=(child, n, dict(kwargs, render_mode=render_mode),
-                                                     config.arch, config.precision), daemon=True)
+                                                     config.arch, config.precision, env_class), daemon=True)
             proc.start()
             child.close()
             self._conns.append(parent)
@@ -364,3 +364,13 @@ def make_vector_env(num_envs: int = 1, workers: int = 1, **kwargs):
         kwargs.pop("worker_timeout", None)
         return SwimVectorEnv(num_envs, **kwargs)
     return ProcessVectorEnv(num_envs, workers, **kwargs)
+
+
+def make_bar_vector_env(num_envs: int = 1, workers: int = 1, **kwargs):
+    """The high bar's vector entry point: ``BarVectorEnv``, or ``ProcessVectorEnv`` of them."""
+    from .bar import BarVectorEnv
+
+    if workers == 1:
+        kwargs.pop("worker_timeout", None)
+        return BarVectorEnv(num_envs, **kwargs)
+    return ProcessVectorEnv(num_envs, workers, env_class=BarVectorEnv, **kwargs)

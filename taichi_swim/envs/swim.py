@@ -360,7 +360,7 @@ class SwimVectorEnv(VectorEnv):
         differentiable where the state is). Advances ``elapsed``. A blown-up env gets zeros for its observation,
         reward, reward terms and task metrics; its state is checked first and never read (the observation, the
         surface lookup and the reward see an all-zero state in its place)."""
-        blown = state.blown_up(self.config.blowup_velocity)
+        blown = self._blown_up(state)
         if bool(blown.any()):
             state = state.where(blown, self._blank)
         obs, parts = self.observe(state, targets)
@@ -372,13 +372,20 @@ class SwimVectorEnv(VectorEnv):
             """x with the rows of blown-up envs zeroed."""
             return torch.where(blown.view(-1, *([1] * (x.dim() - 1))), torch.zeros_like(x), x)
         info = {f"reward_{name}": clean(value).detach() for name, value in terms.items()}
-        head = clean(parts["head_rel"]).detach()
-        info["head_above_water"] = head > 0
-        info["head_height"] = head
-        info["forward_velocity"] = clean(parts["vel"][:, 0]).detach()
+        info.update(self._task_info(parts, clean))
         info["blown_up"] = blown
         info["invalid_action"] = invalid
         return clean(obs), clean(reward), blown.clone(), truncated, info
+
+    def _blown_up(self, state: State) -> torch.Tensor:
+        """(N,) bool: envs whose state is non-finite or too fast (``State.blown_up``)."""
+        return state.blown_up(self.config.blowup_velocity)
+
+    def _task_info(self, parts: dict, clean) -> dict:
+        """The task metrics of ``info`` from the task quantities (``clean`` zeroes blown-up envs' rows)."""
+        head = clean(parts["head_rel"]).detach()
+        return {"head_above_water": head > 0, "head_height": head,
+                "forward_velocity": clean(parts["vel"][:, 0]).detach()}
 
     # ------------------------------------------------------------------ observation and reward
     def _observe(self):
@@ -449,7 +456,7 @@ class SwimVectorEnv(VectorEnv):
             sim = self.sim
             self._diff_sim = pool.acquire(self.model_spec, sim.model.params, self.num_envs, sim.T,
                                           sim.water.config if sim.water is not None else None,
-                                          requires_grad=True, owner=self)
+                                          requires_grad=True, owner=self, grips=sim.model.grips)
             self._diff_lease = self._diff_sim._lease
             self._stepper = DiffStepper(self._diff_sim)
             self._dparams = (torch.tensor(1.0, dtype=self._stepper.dtype),
@@ -602,17 +609,18 @@ def reward_terms(parts, torque_ratio, lower, upper):
 class SwimEnv(gym.Env):
     """A single swimming humanoid: the vector env with one environment (see ``SwimVectorEnv``)."""
 
+    vector_class = SwimVectorEnv
     metadata = {"render_modes": ["rgb_array"], "render_fps": 48}
 
     def __init__(self, render_mode: str | None = None, **kwargs):
-        self.vec = SwimVectorEnv(1, render_mode=render_mode, **kwargs)
+        self.vec = self.vector_class(1, render_mode=render_mode, **kwargs)
         self.render_mode = render_mode
         self.observation_space = self.vec.single_observation_space
         self.action_space = self.vec.single_action_space
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        obs, _ = self.vec.reset(seed=seed)
+        obs, _ = self.vec.reset(seed=seed, options=options)
         return obs[0], {}
 
     def step(self, action):

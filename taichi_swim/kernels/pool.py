@@ -10,26 +10,28 @@ import dataclasses
 import weakref
 
 from .. import runtime
-from .articulation import Model, SimParams
+from .articulation import Grips, Model, SimParams
 from .dynamics import Simulator
 from .water import WaterConfig, WaterGrid
 
 _free: dict[tuple, list[Simulator]] = {}
 
 
-def _key(spec_name, params: SimParams, num_envs, time_len, water: WaterConfig | None, requires_grad):
+def _key(spec_name, params: SimParams, num_envs, time_len, water: WaterConfig | None, requires_grad, grips):
     p = dataclasses.astuple(params)
-    return (spec_name, p, int(num_envs), int(time_len), water, bool(requires_grad), runtime.generation())
+    return (spec_name, p, int(num_envs), int(time_len), water, bool(requires_grad), grips is not None,
+            runtime.generation())
 
 
 def acquire(spec, params: SimParams, num_envs: int, time_len: int, water: WaterConfig | None = None,
-            requires_grad: bool = False, owner=None) -> Simulator:
+            requires_grad: bool = False, owner=None, grips: Grips | None = None) -> Simulator:
     """A simulator of this configuration, reset to the reference pose (reused when one is free).
 
-    ``spec`` must be the same model for the same ``spec.name`` (masses may differ: they are reloaded).
+    ``spec`` (and ``grips``) must be the same model for the same ``spec.name`` (masses may differ: they are
+    reloaded).
     If ``owner`` is given the simulator is released automatically when the owner is garbage-collected.
     """
-    key = _key(spec.name, params, num_envs, time_len, water, requires_grad)
+    key = _key(spec.name, params, num_envs, time_len, water, requires_grad, grips)
     free = _free.setdefault(key, [])
     if free:
         sim = free.pop()
@@ -41,7 +43,7 @@ def acquire(spec, params: SimParams, num_envs: int, time_len: int, water: WaterC
         sim.reset_all()
     else:
         runtime.ensure_init()
-        model = Model(spec, dataclasses.replace(params), requires_grad=requires_grad)
+        model = Model(spec, dataclasses.replace(params), requires_grad=requires_grad, grips=grips)
         grid = None if water is None else WaterGrid(water, num_envs, time_len, requires_grad=requires_grad)
         sim = Simulator(model, num_envs, time_len=time_len, water=grid, requires_grad=requires_grad)
     sim._pool_key = key

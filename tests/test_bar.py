@@ -1,0 +1,281 @@
+"""The high bar (taichi_swim/HumanoidBar-v0): the MJCF loader against MuJoCo, the grips (loop closures) against
+analytic physics and MuJoCo's connect equalities, the env's contract, and gradients through the constraint."""
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from gradcheck import check_directional
+from taichi_swim.envs.bar import BAR_HEIGHT, MODEL_FILE, BarConfig, bar_model, forward, load_poses
+from taichi_swim.model.mjcf import MjcfError, _quat_mat, load_mjcf
+
+mujoco = pytest.importorskip("mujoco")
+
+
+def mujoco_qpos(m, spec, q):
+    """MuJoCo qpos of our coordinates q (root 7, then joints matched by name)."""
+    qpos = np.zeros(m.nq)
+    qpos[:7] = q[:7]
+    for k, name in enumerate(spec.dof_names):
+        qpos[m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)]] = q[7 + k]
+    return qpos
+
+
+# ---------------------------------------------------------------------------------------------- the loader
+def test_loader_kinematics_and_inertia_match_mujoco():
+    """Body origins and orientations of random poses, and the total mass and COM, equal MuJoCo's."""
+    mj = load_mjcf(MODEL_FILE)
+    spec = mj.spec
+    m = mujoco.MjModel.from_xml_path(str(MODEL_FILE))
+    d = mujoco.MjData(m)
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        quat = rng.normal(size=4)
+        q = np.concatenate([rng.normal(size=3), quat / np.linalg.norm(quat), rng.uniform(-0.6, 0.6, spec.num_dofs)])
+        d.qpos[:] = mujoco_qpos(m, spec, q)
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        P, R = forward(spec, q)
+        for i, name in enumerate(mj.body_names):
+            b = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, name)
+            sb, off = int(mj.body_origin[i, 0]), mj.body_origin[i, 1:]
+            np.testing.assert_allclose(P[sb] + R[sb] @ off, d.xpos[b], atol=1e-12, err_msg=name)
+            np.testing.assert_allclose(R[sb], d.xmat[b].reshape(3, 3), atol=1e-12, err_msg=name)
+        com = sum(spec.body_mass[b] * (P[b] + R[b] @ spec.body_com[b]) for b in range(spec.num_bodies))
+        root = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "torso")
+        np.testing.assert_allclose(com / spec.total_mass(), d.subtree_com[root], atol=1e-12)
+    assert spec.total_mass() == pytest.approx(m.body_subtreemass[root], rel=1e-12)
+    # joints: ranges, damping, armature, stiffness; motors: gear x control range
+    for k, name in enumerate(spec.dof_names):
+        j = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)
+        assert (spec.joint_lower[k + 1], spec.joint_upper[k + 1]) == tuple(m.jnt_range[j])
+        assert spec.joint_damping[k + 1] == m.dof_damping[m.jnt_dofadr[j]]
+        assert spec.joint_armature[k + 1] == m.dof_armature[m.jnt_dofadr[j]]
+        assert spec.joint_stiffness[k + 1] == m.jnt_stiffness[j]
+        a = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, name)
+        assert spec.joint_max_torque[k + 1] == pytest.approx(m.actuator_gear[a, 0] * m.actuator_ctrlrange[a, 1])
+    assert mj.grip_names == ["right_grip", "left_grip"]
+    np.testing.assert_allclose(mj.grip_anchor, [[0, -0.17, BAR_HEIGHT], [0, 0.17, BAR_HEIGHT]], atol=1e-12)
+
+
+@pytest.mark.parametrize("change, message", [
+    (lambda s: s.replace('type="hinge"/>', 'type="ball"/>', 1), "ball joints are not supported"),
+    (lambda s: s.replace('<body name="lwaist"', '<bdy name="lwaist"', 1), "lwaist"),
+    (lambda s: s.replace('<connect name="right_grip" site1="right_grip" site2="bar_right_grip"/>',
+                         '<weld name="w" body1="right_hand" body2="bar"/>'), "equality 'w'"),
+])
+def test_loader_errors_name_the_element(change, message):
+    text = change(MODEL_FILE.read_text())
+    with pytest.raises(MjcfError, match=message):
+        load_mjcf(text)
+
+
+def test_loader_missing_file(tmp_path):
+    with pytest.raises(MjcfError, match="does not exist"):
+        load_mjcf(tmp_path / "nothing.xml")
+
+
+# ---------------------------------------------------------------------------------------------- the engine
+def build_sim(num_envs, spec_change=None, dt=None):
+    from taichi_swim.kernels.articulation import Model, SimParams
+    from taichi_swim.kernels.dynamics import Simulator
+    mj, grips = bar_model()
+    spec = mj.spec if spec_change is None else spec_change(mj.spec)
+    model = Model(spec, SimParams(dt=dt or BarConfig().dt, position_control=False, floor=False), grips=grips)
+    return mj, grips, Simulator(model, num_envs, time_len=11)
+
+
+def grip_errors(mj, sim):
+    pw, Rw = sim.body_poses()
+    return np.stack([np.linalg.norm(pw[:, b] + np.einsum("nij,j->ni", Rw[:, b], c) - a, axis=1)
+                     for b, c, a in zip(mj.grip_body, mj.grip_point, mj.grip_anchor)], axis=1)
+
+
+def test_grips_hold_through_60_s_of_random_maximum_torques():
+    """16 envs, random +-maximum torque on every motor, switched every control step, for 60 s: the hands stay
+    within 2 mm of their grip points and nothing is non-finite."""
+    mj, _, sim = build_sim(16)
+    poses = load_poses()["q"]
+    q = poses[np.arange(16) % len(poses)]
+    sim.set_state(0, q, np.zeros((16, sim.model.nv)))
+    rng = np.random.default_rng(1)
+    worst = 0.0
+    for _ in range(int(60.0 / (10 * BarConfig().dt))):
+        sim.set_control(tau=rng.choice([-1.0, 1.0], (16, sim.model.nj)) * mj.spec.joint_max_torque[1:])
+        sim.steps(0, 10)
+        sim.copy_slot(10, 0)
+        sim.kinematics(0)
+        worst = max(worst, grip_errors(mj, sim).max())
+    assert np.isfinite(sim.get_q(0)).all() and np.isfinite(sim.get_qd(0)).all()
+    assert worst < 2e-3, f"a hand left its grip by {worst * 1000:.2f} mm"
+
+
+def passive_energy(sim, spec):
+    """Kinetic + gravitational + joint-spring energy [J] of slot 0 (N,)."""
+    d = sim.diagnostics(0)
+    q = sim.get_q(0)[:, 7:]
+    return d["energy"] + 0.5 * (spec.joint_stiffness[1:] * q ** 2).sum(axis=1)
+
+
+def test_passive_swing_does_not_gain_energy():
+    """Without joint damping, the body released at 45 degrees swings for 30 s: its energy (kinetic, potential and
+    the joints' springs) does not grow, and falls by under 2 % of the swing's energy (the grips' drift
+    correction is the only loss)."""
+    mj, _, sim = build_sim(1, lambda s: dataclasses.replace(s, joint_damping=np.zeros(s.num_bodies)))
+    sim.set_state(0, load_poses()["q"][1:2], np.zeros((1, sim.model.nv)))
+    e0 = passive_energy(sim, mj.spec)[0]
+    sim.set_state(0, load_poses()["q"][0:1], np.zeros((1, sim.model.nv)))
+    bottom = passive_energy(sim, mj.spec)[0]
+    sim.set_state(0, load_poses()["q"][1:2], np.zeros((1, sim.model.nv)))
+    energies = []
+    for _ in range(int(30.0 / (10 * BarConfig().dt))):
+        sim.steps(0, 10)
+        sim.copy_slot(10, 0)
+        energies.append(passive_energy(sim, mj.spec)[0])
+    swing = e0 - bottom
+    assert swing > 50, swing
+    assert max(energies) <= e0 + 1e-3 * swing
+    assert energies[-1] > e0 - 0.02 * swing, (e0 - energies[-1]) / swing
+
+
+def test_small_swings_have_the_compound_pendulum_period():
+    """Joints made stiff (a rigid body), hanging from both grips, released 0.05 rad off: the swing's period equals
+    2 pi sqrt(I / (m g d)) about the bar (I, d from the model's masses and inertias) within 1 %."""
+    stiff = lambda s: dataclasses.replace(s, joint_damping=np.zeros(s.num_bodies),
+                                          joint_stiffness=np.full(s.num_bodies, 2e5))
+    mj, grips, sim = build_sim(1, stiff, dt=0.0005)
+    spec = mj.spec
+    from taichi_swim.envs.bar import hanging_start
+    centre = (grips.bar_from + grips.bar_to) / 2
+    q = hanging_start(mj, centre)
+    P, R = forward(spec, q)
+    mass = spec.total_mass()
+    com = sum(spec.body_mass[b] * (P[b] + R[b] @ spec.body_com[b]) for b in range(spec.num_bodies)) / mass
+    inertia_y = 0.0
+    for b in range(spec.num_bodies):
+        c = P[b] + R[b] @ spec.body_com[b] - centre
+        inertia_y += (R[b] @ spec.body_inertia[b] @ R[b].T)[1, 1] + spec.body_mass[b] * (c[0] ** 2 + c[2] ** 2)
+    d = np.hypot(*(com - centre)[[0, 2]])
+    period = 2 * np.pi * np.sqrt(inertia_y / (mass * 9.81 * d))
+    # turn the whole body 0.05 rad about the bar
+    a = 0.05
+    Ry = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+    from taichi_swim.model.spec import mat_to_quat
+    q1 = q.copy()
+    q1[:3] = centre + Ry @ (q[:3] - centre)
+    q1[3:7] = mat_to_quat(Ry @ _quat_mat(q[3:7]))
+    sim.set_state(0, q1[None], np.zeros((1, sim.model.nv)))
+    xs, dt = [], sim.model.params.dt
+    for _ in range(int(3.2 * period / (10 * dt))):
+        sim.steps(0, 10)
+        sim.copy_slot(10, 0)
+        xs.append(sim.diagnostics(0)["com"][0, 0] - centre[0])
+    xs = np.array(xs)
+    crossings = [i + xs[i] / (xs[i] - xs[i + 1]) for i in range(len(xs) - 1) if xs[i] > 0 >= xs[i + 1]]
+    assert len(crossings) >= 3
+    measured = np.mean(np.diff(crossings)) * 10 * dt
+    assert measured == pytest.approx(period, rel=0.01), (measured, period)
+
+
+@pytest.mark.parametrize("pose", range(8))
+def test_zero_torque_trajectories_match_mujoco(pose):
+    """From each start pose with zero torque, the COM height over the first 2 s agrees with MuJoCo's (the same
+    file, its connect equalities and contacts, RK4 at 3 ms) within 3 cm: MuJoCo's equalities are soft (their
+    2 cm/s-scale drift lets the body sag by millimetres) and its contacts differ from our penalty contacts,
+    so the curves part slowly; a wrong inertia, joint or grip shifts them by decimetres within the first
+    second."""
+    mj, _, sim = build_sim(1)
+    q0 = load_poses()["q"][pose]
+    sim.set_state(0, q0[None], np.zeros((1, sim.model.nv)))
+    m = mujoco.MjModel.from_xml_path(str(MODEL_FILE))
+    m.geom_contype[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "floor")] = 0
+    m.geom_conaffinity[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "floor")] = 0
+    d = mujoco.MjData(m)
+    d.qpos[:] = mujoco_qpos(m, mj.spec, q0)
+    torso = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "torso")
+    ours, theirs = [], []
+    for _ in range(int(2.0 / 0.015)):
+        for _ in range(5):
+            mujoco.mj_step(m, d)
+        sim.steps(0, 10)
+        sim.copy_slot(10, 0)
+        theirs.append(d.subtree_com[torso][2])
+        ours.append(sim.diagnostics(0)["com"][0, 2])
+    gap = np.abs(np.array(ours) - np.array(theirs))
+    assert gap.max() < 0.03, f"pose {pose}: COM heights differ by up to {gap.max() * 100:.1f} cm"
+
+
+# ---------------------------------------------------------------------------------------------- the env
+@pytest.fixture(scope="module")
+def bar_env():
+    from taichi_swim.envs.bar import BarVectorEnv
+    env = BarVectorEnv(4)
+    yield env
+    env.close()
+
+
+def test_env_contract(bar_env):
+    """Spaces, the reward as the sum of its per-body terms, the start poses, time-outs and the pose option."""
+    env = bar_env
+    obs, _ = env.reset(seed=0, options={"pose": 4})
+    assert obs.shape == (4, env.obs_dim) == (4, 67) and obs.dtype == np.float32
+    assert env.max_step_reward == pytest.approx(13.37, abs=0.01)       # the thesis: "near 13.4"
+    np.testing.assert_allclose(env.state.q.numpy(), np.tile(env.start_poses[4], (4, 1)), atol=1e-6)
+    rng = np.random.default_rng(0)
+    for i in range(env.config.episode_length):
+        obs, reward, terminated, truncated, info = env.step(rng.uniform(-1, 1, (4, env.nj)))
+        terms = sum(info[f"reward_{name}"] for name in env.body_names)
+        np.testing.assert_allclose(reward, terms, rtol=1e-6, atol=1e-9)
+        assert not terminated.any()
+        assert info["grip_error"].max() < 2e-3
+        assert (reward <= env.max_step_reward + 1e-6).all()
+    assert truncated.all() and "final_obs" in info
+    with pytest.raises(ValueError, match="pose"):
+        env.reset(options={"pose": 8})
+
+
+def test_check_env_and_hanging_start():
+    import gymnasium as gym
+    from gymnasium.utils.env_checker import check_env
+
+    import taichi_swim.envs  # noqa: F401
+    env = gym.make("taichi_swim/HumanoidBar-v0", random_start=False)
+    check_env(env.unwrapped, skip_render_check=True)
+    env.reset(seed=3)
+    np.testing.assert_allclose(env.unwrapped.vec.state.q.numpy()[0], load_poses()["q"][0], atol=1e-6)
+    env.close()
+
+
+def test_nan_action_and_blow_up_reset(bar_env):
+    env = bar_env
+    env.reset(seed=1)
+    bad = np.zeros((4, env.nj))
+    bad[2, 3] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        env.step(bad)
+    env.state.qd[1, 8] = 1e6                       # blow env 1 up
+    obs, reward, terminated, truncated, info = env.step(np.zeros((4, env.nj)))
+    assert terminated.tolist() == [False, True, False, False] and info["blown_up"][1]
+    assert np.isfinite(obs).all() and reward[1] == 0
+
+
+def test_reward_gradient_through_the_grips_matches_finite_differences():
+    """The reward summed over 16 control steps (float64), through diff_step and the grips' loop closure: its
+    gradient w.r.t. the action sequence matches central finite differences along random directions."""
+    from taichi_swim.envs.bar import BarVectorEnv
+    env = BarVectorEnv(2, reset_noise_qd=0.0, random_start=False)
+    rng = np.random.default_rng(5)
+    actions = torch.tensor(rng.uniform(-0.5, 0.5, (16, 2, env.nj)))
+
+    def loss(actions):
+        env.diff_reset(seed=2, options={"pose": 2})
+        total = 0.0
+        for a in actions:
+            _, reward, _, _, _ = env.diff_step(a, dtype=torch.float64)
+            total = total + reward.sum()
+        return total
+    try:
+        check_directional(loss, [actions], ["total_reward"], rng)
+    finally:
+        env.close()
