@@ -6,7 +6,8 @@ from pathlib import Path
 import taichi_swim
 
 PACKAGE = Path(taichi_swim.__file__).parent
-CLIS = {"taichi_swim.train.run", "taichi_swim.train.__main__", "taichi_swim.evaluate", "taichi_swim.video"}
+CLIS = {"taichi_swim.train.run", "taichi_swim.train.__main__", "taichi_swim.evaluate", "taichi_swim.video",
+        "taichi_swim.sweep", "taichi_swim.sweep_report"}
 ROOMS = ("runtime", "model", "kernels", "render", "envs", "train", "cli")
 MAY_IMPORT = {
     "runtime": set(),
