@@ -19,6 +19,11 @@ PRECISIONS = {"float32": ti.f32, "float64": ti.f64}
 # from the cache for the first differentiable step.
 OFFLINE_CACHE_MAX_BYTES = 1 << 30      # 1 GiB (Taichi stores the limit as a C int)
 ARCHS = {"cpu": ti.cpu, "cuda": ti.cuda, "vulkan": ti.vulkan, "metal": ti.metal, "gpu": ti.gpu}
+CPU_BACKENDS = ("x64", "arm64")
+
+
+class ArchUnavailable(RuntimeError):
+    """The requested Taichi backend is not usable here (no such GPU, or torch cannot share its device)."""
 
 
 @dataclass(frozen=True)
@@ -33,6 +38,7 @@ class RuntimeConfig:
 
 
 _current: RuntimeConfig | None = None
+_backend: str | None = None
 _generation = 0
 
 
@@ -42,8 +48,12 @@ def init(arch: str = "cpu", precision: str = "float32", num_threads: int | None 
 
     arch: "cpu" (default), "cuda", "gpu", "vulkan" or "metal". precision: "float32" or "float64".
     num_threads: CPU worker threads (None = all cores).
+
+    Raises ``ArchUnavailable`` (Taichi left uninitialised) when a GPU arch is asked for and Taichi finds none (it
+    would fall back to the CPU), or when Taichi runs on CUDA and torch has no CUDA (the simulator's torch tensors
+    live on Taichi's device).
     """
-    global _current, _generation
+    global _current, _backend, _generation
     if precision not in PRECISIONS:
         raise ValueError(f"precision must be one of {sorted(PRECISIONS)}, got {precision!r}")
     if arch not in ARCHS:
@@ -62,8 +72,22 @@ def init(arch: str = "cpu", precision: str = "float32", num_threads: int | None 
     if num_threads is not None:
         kwargs["cpu_max_num_threads"] = num_threads
     ti.init(**kwargs)
-    _current = config
     _generation += 1
+    backend = ti.lang.impl.current_cfg().arch.name
+    problem = None
+    if arch != "cpu" and backend in CPU_BACKENDS:
+        problem = f"arch {arch!r}: Taichi finds no usable {arch} device on this machine (it fell back to the CPU)"
+    elif backend == "cuda":
+        import torch
+
+        if not torch.cuda.is_available():
+            problem = (f"arch {arch!r}: Taichi runs on CUDA but torch {torch.__version__} has no CUDA device; the "
+                       "simulator's tensors live on Taichi's device: install a CUDA build of torch")
+    if problem is not None:
+        ti.reset()
+        _current, _backend = None, None
+        raise ArchUnavailable(f"{problem}; use arch 'cpu'")
+    _current, _backend = config, backend
     return config
 
 
@@ -77,6 +101,17 @@ def ensure_init(**kwargs) -> RuntimeConfig:
 def current() -> RuntimeConfig | None:
     """The active settings, or None before ``init``."""
     return _current
+
+
+def backend() -> str:
+    """The Taichi backend running the kernels ("x64", "arm64", "cuda", "vulkan", "metal", ...)."""
+    ensure_init()
+    return _backend
+
+
+def torch_device() -> str:
+    """The torch device of arrays shared with the kernels: "cuda" when Taichi runs on CUDA, else "cpu"."""
+    return "cuda" if backend() == "cuda" else "cpu"
 
 
 def generation() -> int:

@@ -445,4 +445,7 @@ def init_taichi(precision: str | None, threads: int | None = None, default_threa
     base = current or runtime.RuntimeConfig(**({} if default_threads is None else {"num_threads": default_threads}))
     wanted = dataclasses.replace(base, precision=precision or base.precision, arch=arch or base.arch,
                                  num_threads=base.num_threads if threads is None else threads)
-    runtime.init(**dataclasses.asdict(wanted))
+    try:
+        runtime.init(**dataclasses.asdict(wanted))
+    except runtime.ArchUnavailable as exc:
+        raise ConfigError(str(exc)) from None
