@@ -397,9 +397,9 @@ def sweep(cfg: SweepConfig) -> int:
     (sweep_dir / SWEEP_RECORD).write_text(json.dumps({k: getattr(cfg, k) for k in SEARCH_FIELDS}, indent=1))
     if not ray.is_initialized():
         if cfg.address:
-            ray.init(address=cfg.address)
+            ray.init(address=cfg.address, log_to_driver=False)
         else:
-            ray.init(num_cpus=cfg.num_cpus, include_dashboard=False)
+            ray.init(num_cpus=cfg.num_cpus, include_dashboard=False, log_to_driver=False)
     settings = dict(keys=list(space), flags=flags, train_args=list(cfg.train_args), sweep_dir=str(sweep_dir),
                     cpus_per_trial=cfg.cpus_per_trial, metric=cfg.metric, cwd=os.getcwd())
     trainable = tune.with_resources(tune.with_parameters(run_trial, settings=settings), {"cpu": cfg.cpus_per_trial})
