@@ -60,8 +60,11 @@ def test_loader_kinematics_and_inertia_match_mujoco():
 
 
 @pytest.mark.parametrize("change, message", [
-    (lambda s: s.replace('type="hinge"/>', 'type="ball"/>', 1), "ball joints are not supported"),
-    (lambda s: s.replace('<body name="lwaist"', '<bdy name="lwaist"', 1), "lwaist"),
+    (lambda s: s.replace('<joint armature="0.0028" axis="0 -1 1" name="right_elbow" pos="0 0 0" range="-90 50" '
+                         'stiffness="0" type="hinge"/>', '<joint name="right_elbow" type="ball" limited="false"/>')
+     .replace('<motor gear="100" joint="right_elbow" name="right_elbow"/>', ''),
+     "joint 'right_elbow': ball joints are not supported"),
+    (lambda s: s.replace('<body name="lwaist"', '<bdy name="lwaist"', 1), "(?s)XML parse error.*Line number=52"),
     (lambda s: s.replace('<connect name="right_grip" site1="right_grip" site2="bar_right_grip"/>',
                          '<weld name="w" body1="right_hand" body2="bar"/>'), "equality 'w'"),
 ])
@@ -210,7 +213,7 @@ def test_zero_torque_trajectories_match_mujoco(pose):
 @pytest.fixture(scope="module")
 def bar_env():
     from taichi_swim.envs.bar import BarVectorEnv
-    env = BarVectorEnv(4)
+    env = BarVectorEnv(1)      # one env: the same compiled simulator as gymnasium.make's (the pool reuses it)
     yield env
     env.close()
 
@@ -219,12 +222,12 @@ def test_env_contract(bar_env):
     """Spaces, the reward as the sum of its per-body terms, the start poses, time-outs and the pose option."""
     env = bar_env
     obs, _ = env.reset(seed=0, options={"pose": 4})
-    assert obs.shape == (4, env.obs_dim) == (4, 67) and obs.dtype == np.float32
+    assert obs.shape == (1, env.obs_dim) == (1, 67) and obs.dtype == np.float32
     assert env.max_step_reward == pytest.approx(13.37, abs=0.01)       # the thesis: "near 13.4"
-    np.testing.assert_allclose(env.state.q.numpy(), np.tile(env.start_poses[4], (4, 1)), atol=1e-6)
+    np.testing.assert_allclose(env.state.q.numpy(), env.start_poses[4:5], atol=1e-6)
     rng = np.random.default_rng(0)
-    for i in range(env.config.episode_length):
-        obs, reward, terminated, truncated, info = env.step(rng.uniform(-1, 1, (4, env.nj)))
+    for _ in range(env.config.episode_length):
+        obs, reward, terminated, truncated, info = env.step(rng.uniform(-1, 1, (1, env.nj)))
         terms = sum(info[f"reward_{name}"] for name in env.body_names)
         np.testing.assert_allclose(reward, terms, rtol=1e-6, atol=1e-9)
         assert not terminated.any()
@@ -250,23 +253,24 @@ def test_check_env_and_hanging_start():
 def test_nan_action_and_blow_up_reset(bar_env):
     env = bar_env
     env.reset(seed=1)
-    bad = np.zeros((4, env.nj))
-    bad[2, 3] = np.nan
+    bad = np.zeros((1, env.nj))
+    bad[0, 3] = np.nan
     with pytest.raises(ValueError, match="NaN"):
         env.step(bad)
-    env.state.qd[1, 8] = 1e6                       # blow env 1 up
-    obs, reward, terminated, truncated, info = env.step(np.zeros((4, env.nj)))
-    assert terminated.tolist() == [False, True, False, False] and info["blown_up"][1]
-    assert np.isfinite(obs).all() and reward[1] == 0
+    env.state.qd[0, 8] = 1e6                       # blow the env up
+    obs, reward, terminated, _, info = env.step(np.zeros((1, env.nj)))
+    assert terminated.tolist() == [True] and info["blown_up"][0]
+    assert np.isfinite(obs).all() and reward[0] == 0
+    np.testing.assert_allclose(env.state.qd.numpy()[0, :6], 0.0)      # reset to a start pose at rest
 
 
 def test_reward_gradient_through_the_grips_matches_finite_differences():
     """The reward summed over 16 control steps (float64), through diff_step and the grips' loop closure: its
     gradient w.r.t. the action sequence matches central finite differences along random directions."""
     from taichi_swim.envs.bar import BarVectorEnv
-    env = BarVectorEnv(2, reset_noise_qd=0.0, random_start=False)
+    env = BarVectorEnv(1, reset_noise_qd=0.0, random_start=False)
     rng = np.random.default_rng(5)
-    actions = torch.tensor(rng.uniform(-0.5, 0.5, (16, 2, env.nj)))
+    actions = torch.tensor(rng.uniform(-0.5, 0.5, (16, 1, env.nj)))
 
     def loss(actions):
         env.diff_reset(seed=2, options={"pose": 2})

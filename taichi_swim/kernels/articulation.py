@@ -81,7 +81,7 @@ class SimParams:
     bar_damping: float = 200.0
     """damping of that contact along its normal [N·s/m]"""
     grip_time_constant: float = 0.0
-    """time constant of the grips' drift correction [s] (0: two time steps, the shortest stable one)"""
+    """time constant of the grips' drift correction [s]; 0: deadbeat (a position error is corrected in one step)"""
     grip_compliance: float = 1.0e-6
     """regularisation added to the grips' 3x3 / 6x6 response matrix [m/s² per N] (keeps it invertible)"""
 
@@ -304,6 +304,11 @@ class Model:
         self.num_grips = G
         self.grip_bodies = [] if grips is None else [int(b) for b in grips.body]
         self.grip_paths = [grip_path(self.spec, b) for b in self.grip_bodies]
+        # drift correction a_ref = -b v - k e: deadbeat by default (b = 1/dt, k = 1/dt²: under semi-implicit Euler
+        # a linear error is gone after one step, leaving only that step's second-order drift), else critically
+        # damped with the time constant tc (b = 2/tc, k = 1/tc²)
+        tc, dt = self.params.grip_time_constant, self.params.dt
+        self.grip_gains = (1.0 / dt, 1.0 / dt ** 2) if tc == 0 else (2.0 / tc, 1.0 / tc ** 2)
         self.grip_point = ti.Vector.field(3, real, max(G, 1))
         self.grip_anchor = ti.Vector.field(3, real, max(G, 1))
         if G:

@@ -446,8 +446,8 @@ class Simulator:
     # force at grip point k changes only the bias forces on the grip's path to the root (``_grip_test_up``), and
     # the root's and the path bodies' accelerations follow (``_grip_test_down``): the columns of J M^-1 J^T at the
     # grip points, M including the implicit joint terms. The grip forces solve J M^-1 J^T f = a_ref - a_free
-    # (``_grip_solve``), a_ref driving the grip's velocity and position error to zero with a time constant of
-    # ``grip_time_constant``; their bias changes (a sum of the test columns') then enter the accelerations pass.
+    # (``_grip_solve``), a_ref driving the grip's velocity and position error to zero (``_grip_free``); their bias
+    # changes (a sum of the test columns') then enter the accelerations pass.
     @ti.func
     def _grip_test_up(self, e, k):
         """Test force k (unit world force along axis k % 3 at grip k // 3): bias changes on its path, root's."""
@@ -504,7 +504,7 @@ class Simulator:
     def _grip_free(self, e):
         """Per grip: the reference acceleration (drift correction) minus the unconstrained one, world [m/s²]."""
         m = self.model
-        tc = ti.max(m.params.grip_time_constant, 2.0 * m.params.dt)
+        b_ref, k_ref = ti.static(m.grip_gains)
         aw0, av0 = self._grip_root_acc(e, self.pn[e, 0], self.pf[e, 0])
         for h in ti.static(range(m.num_grips)):
             path = ti.static(m.grip_paths[h])
@@ -523,7 +523,7 @@ class Simulator:
             acc_free = mv(R, av + aw.cross(c) + w.cross(v + w.cross(c)))
             vel = mv(R, v + w.cross(c))
             err = self.pw[e, gb] + mv(R, c) - m.grip_anchor[h]
-            self.grip_free[e, h] = -vel * (2.0 / tc) - err / (tc * tc) - acc_free
+            self.grip_free[e, h] = -vel * b_ref - err * k_ref - acc_free
 
     @ti.func
     def _grip_solve(self, e):
