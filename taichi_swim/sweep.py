@@ -90,7 +90,8 @@ class SweepConfig:
     max_concurrent: int = 0
     """at most this many trials at once (0: as many as the CPUs allow)"""
     resume: bool = False
-    """continue the sweep in --sweep-dir with the settings in its sweep.json (finished trials are not run again)"""
+    """continue the sweep in --sweep-dir with the search, train flags, CPU share and metric in its sweep.json
+    (finished trials are not run again)"""
     report: str | None = None
     """only report on the sweep in this directory (no Ray): report.md, report.csv and report.png there"""
     metric: str = "episode_return"
@@ -310,20 +311,20 @@ def failure_line(text: str) -> str:
     return lines[-1] if lines else "(no output)"
 
 
-def run_trial(config: dict, settings: dict) -> dict:
+def run_trial(config: dict, settings: dict) -> None:
     """Ray Tune trainable: one train run for the parameters ``config`` (or the result of its earlier finished run).
 
-    Returns (and reports to Tune) ``returncode``, ``env_steps``, ``wall_time`` and the last ``metric`` of its
-    learning curve; raises ``RuntimeError`` with the last lines of its output when the run fails."""
+    Reports to Tune ``returncode``, ``env_steps``, ``wall_time`` and the last ``metric`` of its learning curve, and
+    ``skipped`` (True for an earlier result); raises ``RuntimeError`` with the last lines of its output when the
+    run fails."""
     from ray import tune
 
     params = {k: config[k] for k in settings["keys"]}
     run_dir = Path(settings["sweep_dir"]) / trial_name(params)
     run_dir.mkdir(parents=True, exist_ok=True)
     if is_finished(run_dir):
-        result = dict(read_record(run_dir)["result"], skipped=True)
-        tune.report(result)
-        return result
+        tune.report(dict(read_record(run_dir)["result"], skipped=True))
+        return
     args = list(settings["train_args"]) + param_args(params, settings["flags"])
     cpus = settings["cpus_per_trial"]
     own = ["--threads", str(cpus), "--no-progress", "--save-dir", str(run_dir)]
@@ -353,7 +354,6 @@ def run_trial(config: dict, settings: dict) -> dict:
     record["status"] = "done"
     write_record(run_dir, record)
     tune.report(dict(record["result"], skipped=False))
-    return record["result"]
 
 
 # ----------------------------------------------------------------------------------------------------------- sweep
