@@ -240,3 +240,25 @@ def test_ddpg_stops_on_sigterm_with_a_checkpoint_and_resume_continues_from_its_w
     assert np.all(np.diff(after["train_episode"]) == 1) and after["train_env_steps"].max() == 800
     actor, _, _ = load_policy(out / "final.pt")
     assert actor.init_kwargs["action_bounds"] == [[-1.0], [1.0]]
+
+
+def test_adapter_on_the_swimming_env_times_out_like_sb3_expects():
+    from taichi_swim.envs.swim import SwimVectorEnv
+
+    env = SwimVectorEnv(1, episode_length=6, water="flat", control_mode="torque")   # the kernels of the video test
+    vec = SB3VecEnv(env, {"stagger": 3})
+    vec.seed(4)
+    first = vec.reset()
+    assert first.shape == (1, env.obs_dim) and env.elapsed[0] in (0, 3)
+    steps = 6 - int(env.elapsed[0])
+    for t in range(steps):
+        obs, rewards, dones, infos = vec.step(np.zeros((1, 23), np.float32))
+        assert bool(dones[0]) == (t == steps - 1)
+    assert infos[0]["TimeLimit.truncated"] is True and infos[0]["episode"]["l"] == steps
+    np.testing.assert_allclose(obs[0], first[0], atol=0.2)               # the next episode's start pose ...
+    assert np.abs(infos[0]["terminal_observation"] - obs[0]).max() > 1e-3   # ... and the last one apart
+    episodes = vec.pop_episodes()
+    assert episodes["returns"] == [pytest.approx(infos[0]["episode"]["r"])] and episodes["env_steps"] == [steps]
+    assert {"reward_head_above_water", "reward_upright"} <= set(episodes["reward_terms"])
+    assert vec.blown_up == vec.nonfinite == 0
+    vec.close()
