@@ -336,7 +336,8 @@ def run_trial(config: dict, settings: dict) -> None:
     write_record(run_dir, record)
     with open(run_dir / TRIAL_LOG, "ab") as log:
         rc = subprocess.run(command, check=False, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                            cwd=settings["cwd"], preexec_fn=_die_with_parent).returncode
+                            cwd=settings["cwd"] if os.path.isdir(settings["cwd"]) else None,   # another node
+                            preexec_fn=_die_with_parent).returncode
     record.update(returncode=rc, ended=time.time())
     if rc != 0 or not (run_dir / "final.pt").is_file():
         tail = _tail(run_dir / TRIAL_LOG, 40)
@@ -399,6 +400,10 @@ def sweep(cfg: SweepConfig) -> int:
         if cfg.address:
             ray.init(address=cfg.address, log_to_driver=False)
         else:
+            # Ray SIGKILLs a worker's child processes when the worker exits (a stopped sweep); without that, the
+            # trial's train run gets its SIGTERM (PR_SET_PDEATHSIG) and stops at the end of the iteration with
+            # latest.pt. On a cluster the nodes' `ray start` needs the same variable.
+            os.environ.setdefault("RAY_kill_child_processes_on_worker_exit", "0")
             ray.init(num_cpus=cfg.num_cpus, include_dashboard=False, log_to_driver=False)
     settings = dict(keys=list(space), flags=flags, train_args=list(cfg.train_args), sweep_dir=str(sweep_dir),
                     cpus_per_trial=cfg.cpus_per_trial, metric=cfg.metric, cwd=os.getcwd())
