@@ -1,4 +1,4 @@
-"""``python -m taichi_swim.sweep``: many ``python -m taichi_swim.train`` runs as one Ray Tune search, and reports on them.
+"""``python -m taichi_swim.sweep``: many ``python -m taichi_swim.train`` runs as one Ray Tune search, and their report.
 
 Every trial is one training run, started as a subprocess ``python -m taichi_swim.train <flags> --save-dir
 <sweep-dir>/<trial>``: Taichi is one runtime per process (one arch, precision and thread count; re-initialising it
@@ -36,6 +36,7 @@ import math
 import os
 import re
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -284,12 +285,15 @@ def is_finished(run_dir: Path) -> bool:
     return bool(record) and record.get("status") == "done" and (Path(run_dir) / "final.pt").is_file()
 
 
-def _die_with_parent() -> None:
-    """In the trial's subprocess (Linux): SIGTERM when the Ray worker that started it dies."""
+def _parent_death_signal():
+    """A function for ``preexec_fn`` (Linux): the subprocess gets SIGTERM when the Ray worker that started it dies.
+    libc is loaded here, before the fork, so the child only makes the one system call. The subprocess has a session
+    of its own, so that this is its one stop signal (a second one would stop training at once)."""
     try:
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)   # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass
+        prctl = ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):          # not Linux
+        return None
+    return lambda: prctl(1, signal.SIGTERM)   # PR_SET_PDEATHSIG
 
 
 def _tail(path: Path, lines: int = 8) -> str:
@@ -333,11 +337,12 @@ def run_trial(config: dict, settings: dict) -> None:
     resumed = (run_dir / "latest.pt").is_file()
     command = [sys.executable, "-m", "taichi_swim.train", *args, *own, *(["--resume"] if resumed else [])]
     record = dict(params=params, command=command, status="running", resumed=resumed, started=time.time())
-    write_record(run_dir, record)
     with open(run_dir / TRIAL_LOG, "ab") as log:
-        rc = subprocess.run(command, check=False, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                            cwd=settings["cwd"] if os.path.isdir(settings["cwd"]) else None,   # another node
-                            preexec_fn=_die_with_parent).returncode
+        proc = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                cwd=settings["cwd"] if os.path.isdir(settings["cwd"]) else None,   # another node
+                                start_new_session=True, preexec_fn=_parent_death_signal())  # noqa: PLW1509
+        write_record(run_dir, dict(record, pid=proc.pid, host=socket.gethostname()))
+        rc = proc.wait()
     record.update(returncode=rc, ended=time.time())
     if rc != 0 or not (run_dir / "final.pt").is_file():
         tail = _tail(run_dir / TRIAL_LOG, 40)
@@ -416,11 +421,40 @@ def sweep(cfg: SweepConfig) -> int:
                                   callbacks=[_progress_callback(list(space), sweep_dir)],
                                   failure_config=tune.FailureConfig(max_failures=0, fail_fast=False)))
     results = tuner.fit()
-    failed = print_summary(results, list(space), cfg.metric, sweep_dir)
+    wait_for_stopped_runs(sweep_dir, [trial_name({k: r.config[k] for k in space}) for r in results])
+    unfinished = print_summary(results, list(space), cfg.metric, sweep_dir)
     from taichi_swim.sweep_report import report
 
-    report(sweep_dir, **report_options(cfg))
-    return 1 if failed else 0
+    if any(is_finished(sweep_dir / trial_name({k: r.config[k] for k in space})) for r in results):
+        report(sweep_dir, **report_options(cfg))
+    else:
+        print("no trial has finished: no report")
+    return 1 if unfinished else 0
+
+
+def wait_for_stopped_runs(sweep_dir: Path, names: list[str], timeout: float = 600.0) -> None:
+    """Wait (up to ``timeout`` s) for train runs of this machine still going after Tune ended (a stopped sweep):
+    their Ray worker is gone, they got SIGTERM and are saving ``latest.pt``. Ray shuts down when this process
+    exits, and that would signal them a second time (which stops training at once, without the checkpoint)."""
+    host, deadline = socket.gethostname(), time.monotonic() + timeout
+    for name in names:
+        record = read_record(sweep_dir / name) or {}
+        pid = record.get("pid") if record.get("status") == "running" and record.get("host") == host else None
+        if pid is None or not _alive(pid):
+            continue
+        print(f"waiting for {name} (pid {pid}) to stop with a checkpoint", flush=True)
+        while _alive(pid) and time.monotonic() < deadline:
+            time.sleep(0.5)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 def _progress_callback(keys: list[str], sweep_dir: Path):
@@ -445,8 +479,8 @@ def _progress_callback(keys: list[str], sweep_dir: Path):
 
 def print_summary(results, keys: list[str], metric: str, sweep_dir: Path) -> int:
     """Print one line per trial (status, env steps, final metric, directory, the error of a failed one); returns
-    the number of failed trials."""
-    failed = 0
+    the number of trials that did not finish (failed or stopped)."""
+    failed = stopped = 0
     print(f"\nsweep {sweep_dir}: {len(results)} trials")
     for result in results:
         params = {k: result.config[k] for k in keys}
@@ -458,13 +492,17 @@ def print_summary(results, keys: list[str], metric: str, sweep_dir: Path) -> int
             print(f"  {'FAILED':<12} {name}: {detail} (log: {sweep_dir / name / TRIAL_LOG})")
             continue
         m = result.metrics or {}
+        if "returncode" not in m:               # the sweep was stopped before the trial ended
+            stopped += 1
+            print(f"  {'stopped':<12} {name}: {sweep_dir / name} (continues on --resume)")
+            continue
         status = "done earlier" if m.get("skipped") else "done"
         print(f"  {status:<12} {name}: env steps {m.get('env_steps', math.nan):.0f}, {metric} "
               f"{m.get(metric, math.nan):.4g}, "
               f"wall {m.get('wall_time', math.nan):.1f} s")
     if failed:
         print(f"{failed} trial(s) failed; the others went on. Run the sweep again (--resume) to retry them.")
-    return failed
+    return failed + stopped
 
 
 def report_options(cfg: SweepConfig) -> dict:
