@@ -96,7 +96,8 @@ class SweepConfig:
     report: str | None = None
     """only report on the sweep in this directory (no Ray): report.md, report.csv and report.png there"""
     metric: str = "episode_return"
-    """progress.csv column of the task metric (higher is better), e.g. reward_head_above_water"""
+    """the task metric (higher is better): a progress.csv column (e.g. episode_return, reward_head_above_water), or
+    test:head_above_water / test:return of the test rounds of train --eval-every-episodes"""
     steps: tuple[int, ...] = ()
     """env steps at which the report compares the configurations (unset: 4 points up to the shortest trial)"""
     wall: tuple[float, ...] = ()
@@ -350,9 +351,9 @@ def run_trial(config: dict, settings: dict) -> None:
         write_record(run_dir, record)
         raise RuntimeError(f"train exited with status {rc}: {record['error']}\nlast lines of {run_dir / TRIAL_LOG}:\n"
                            f"{tail}")
-    from taichi_swim.sweep_report import read_curve
+    from taichi_swim.sweep_report import TEST_PREFIX, read_curve, read_test_rounds
 
-    rows = read_curve(run_dir)
+    rows = read_test_rounds(run_dir) if settings["metric"].startswith(TEST_PREFIX) else read_curve(run_dir)
     last = rows[-1] if rows else {}
     record["result"] = dict(returncode=rc, env_steps=last.get("env_steps", math.nan),
                             wall_time=last.get("wall_time", math.nan),

@@ -12,12 +12,17 @@ trials that finished (``sweep_trial.json`` status ``done``) count; the report li
   smoothed metric is at least that score) and the ratio baseline env steps / those steps, with the t-interval over
   the seeds that reached it.
 
+The metric is a column of ``progress.csv`` (the training rollouts), or with ``test:`` one of the deterministic test
+rounds of ``train --eval-every-episodes`` in ``returns.npz``: ``test:return``, ``test:head_above_water`` (the share
+of steps with the head above water, the README's score), at the env steps and wall-clock of each round.
+
 Writes ``report.md`` (tables), ``report.csv`` (one row per configuration and point, with the per-seed values) and
 ``report.png`` (mean and interval against env steps and against wall-clock) in the sweep directory.
 """
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 from dataclasses import dataclass, field
@@ -27,6 +32,8 @@ import numpy as np
 
 TRIAL_RECORD = "sweep_trial.json"       # the same names as taichi_swim.sweep (which imports Ray lazily)
 CSV_LOG = "progress.csv"
+# the test rounds of train --eval-every-episodes (taichi_swim.train.eval_protocol; not imported: it loads torch)
+RETURNS_NPZ, TEST_PREFIX = "returns.npz", "test:"
 REPORT_MD, REPORT_CSV, REPORT_PNG = "report.md", "report.csv", "report.png"
 
 
@@ -121,15 +128,37 @@ def read_curve(run_dir) -> list[dict]:
     return rows
 
 
+def read_test_rounds(run_dir) -> list[dict]:
+    """The deterministic test rounds of a run's ``returns.npz`` (``train --eval-every-episodes``) as rows:
+    ``env_steps`` and ``wall_time`` of the round, ``test:return`` (mean return) and ``test:head_above_water``
+    (fraction of steps with the head above water); [] without rounds."""
+    path = Path(run_dir) / RETURNS_NPZ
+    if not path.is_file():
+        return []
+    try:
+        with np.load(path) as data:
+            d = {k: data[k] for k in data.files}
+        rows = []
+        for label, ret, head in zip(d["round_episode"], d["round_return_mean"], d["round_head_above_water"]):
+            episodes = d["test_episode"] == label
+            rows.append({"env_steps": float(d["test_env_steps"][episodes].max()),
+                         "wall_time": float(d["test_wall_time"][episodes].max()),
+                         f"{TEST_PREFIX}return": float(ret), f"{TEST_PREFIX}head_above_water": float(head)})
+    except (OSError, ValueError, KeyError) as exc:
+        raise ReportError(f"{path} cannot be read: {type(exc).__name__}: {exc}") from None
+    return rows
+
+
 @dataclass
 class Trial:
-    """One trial of a sweep: its parameters, seed, status and learning curve."""
+    """One trial of a sweep: its parameters, seed, status, learning curve and test rounds."""
 
     name: str
     params: dict
     seed: int | str
     status: str
     rows: list[dict] = field(default_factory=list)
+    test_rows: list[dict] = field(default_factory=list)
 
     @property
     def config(self) -> str:
@@ -164,7 +193,7 @@ def load_trials(sweep_dir) -> list[Trial]:
         except (OSError, ValueError) as exc:
             raise ReportError(f"{path} cannot be read: {exc}") from None
         trials.append(Trial(path.parent.name, record.get("params", {}), _seed(record), record.get("status", "?"),
-                            read_curve(path.parent)))
+                            read_curve(path.parent), read_test_rounds(path.parent)))
     if not trials:
         raise ReportError(f"{sweep_dir} holds no trial (no */{TRIAL_RECORD}): is it a sweep directory?")
     return trials
@@ -269,6 +298,8 @@ def report(sweep_dir, metric: str = "episode_return", steps=(), wall=(), smooth:
     if not 0 < confidence < 1:
         raise ReportError(f"--confidence must be in (0, 1), got {confidence}")
     trials = load_trials(sweep_dir)
+    if metric.startswith(TEST_PREFIX):          # the curve of the test rounds instead of progress.csv
+        trials = [dataclasses.replace(t, rows=t.test_rows) for t in trials]
     groups = configurations(trials)
     done = [t for ts in groups.values() for t in ts]
     if not done:
@@ -276,8 +307,10 @@ def report(sweep_dir, metric: str = "episode_return", steps=(), wall=(), smooth:
     missing = [t.name for t in done if not any(metric in r for r in t.rows)]
     if missing:
         columns = sorted({k for t in done for r in t.rows for k in r})
-        raise ReportError(f"metric {metric!r} is not a column of progress.csv in {', '.join(missing)} "
-                          f"(columns: {', '.join(columns)})")
+        where = "the test rounds of returns.npz (train --eval-every-episodes)" if metric.startswith(TEST_PREFIX) \
+            else "progress.csv"
+        raise ReportError(f"metric {metric!r} is not in {where} of {', '.join(missing)} "
+                          f"(there: {', '.join(columns) or 'nothing'})")
     steps = list(steps) or [round(x) for x in default_points(done, "env_steps")]
     wall = list(wall) or default_points(done, "wall_time")
     by_steps = point_table(groups, "env_steps", steps, metric, smooth, confidence)

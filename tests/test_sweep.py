@@ -148,5 +148,6 @@ def test_a_resumed_sweep_skips_finished_trials_and_continues_an_interrupted_one(
     assert any(line.strip().startswith("done earlier") and GOOD.format(1) in line for line in out.splitlines())
     record = json.loads((cut / "sweep_trial.json").read_text())
     assert record["status"] == "done" and record["resumed"] and record["command"][-1] == "--resume"
-    assert "resumed from" in (cut / "console_output.log").read_text() and (cut / "final.pt").is_file()
+    assert f"resumed from {cut / 'latest.pt'} at step 256" in (cut / "console_output.log").read_text()
+    assert (cut / "final.pt").is_file()
     assert _steps(cut) == [128, 256, 384, 512]
