@@ -85,6 +85,8 @@ def train(algo: str, seed: int, args, run_dir: Path) -> str:
     if args.water is not None:
         cmd += ["--water", args.water]
     cmd += shlex.split(args.train_args)
+    if algo in ("ddpg", "a2c"):     # Stable-Baselines3's: iterations (checkpoints) of the PPO iteration's env steps
+        cmd += [f"--{algo}.iteration-steps", str(iter_steps)]
     if algo == "hybrid":
         pretrain = min(HybridConfig.pretrain_steps, steps // 3) if args.pretrain_steps is None else args.pretrain_steps
         cmd += ["--hybrid.pretrain-steps", str(pretrain)]
@@ -238,7 +240,8 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--minutes", type=float, default=15.0, help="wall-clock training budget per run [min]")
     ap.add_argument("--algos", nargs="+", default=["ppo"],
-                    help="from ppo, grad, hybrid, run in this order (space- or comma-separated: ppo hybrid)")
+                    help="from ppo, grad, hybrid, ddpg, a2c, run in this order (space- or comma-separated: ppo "
+                         "hybrid)")
     ap.add_argument("--seeds", default="1", help="comma-separated seeds; every algo runs with each")
     ap.add_argument("--num-processes", type=int, default=PPOConfig.num_envs,
                     help="parallel envs of the training runs (default: the CLI's)")
@@ -264,9 +267,9 @@ def main():
     if args.quick:
         args.minutes, args.eval_trajs = 1.0, 2
     algos = [a for arg in args.algos for a in arg.split(",") if a]
-    unknown = sorted(set(algos) - {"ppo", "grad", "hybrid"})
+    unknown = sorted(set(algos) - {"ppo", "grad", "hybrid", "ddpg", "a2c"})
     if unknown:
-        ap.error(f"--algos: unknown {unknown}; choose from ppo, grad, hybrid")
+        ap.error(f"--algos: unknown {unknown}; choose from ppo, grad, hybrid, ddpg, a2c")
     seeds = [int(s) for s in args.seeds.split(",")]
     print(f"{ENV}, water {args.water or 'CLI default'}, {args.num_processes} envs x {args.num_steps} steps, "
           f"train args '{args.train_args}', {args.minutes:g} min or {args.num_env_steps} env steps per run, "
