@@ -274,9 +274,15 @@ def _markdown_points(table: list[dict], points, x_label: str, metric: str, confi
     lines = []
     for config in dict.fromkeys(r["config"] for r in table):
         cells = [r for r in table if r["config"] == config]
-        lines.append(f"| {config} | {len(cells[0]['values'])} | " + " | ".join(c["interval"].format() for c in cells)
-                     + " |")
+        seeds = len(cells[0]["values"])
+        lines.append(f"| {config} | {seeds} | " + " | ".join(_cell(c["interval"], seeds) for c in cells) + " |")
     return head + lines + [""]
+
+
+def _cell(interval: Interval, seeds: int) -> str:
+    """An interval, with the number of seeds it rests on when some have no value at the point."""
+    text = interval.format()
+    return f"{text} (n={interval.n})" if 1 < interval.n < seeds else text
 
 
 def _steps_text(steps: float) -> str:
@@ -361,14 +367,15 @@ def report(sweep_dir, metric: str = "episode_return", steps=(), wall=(), smooth:
 
 
 def plot(groups: dict[str, list[Trial]], metric: str, smooth: int, confidence: float, path: Path) -> Path:
-    """Mean and t-interval band over seeds of each configuration, against env steps and against wall-clock."""
+    """Mean and t-interval band over seeds of each configuration, against env steps and against wall-clock, over
+    the range where every seed of the configuration has a value."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=(11, 4.2))
     FigureCanvasAgg(fig)
     for ax, x_key, label in zip(fig.subplots(1, 2), ("env_steps", "wall_time"), ("env steps", "wall-clock (s)")):
-        for config, trials in groups.items():
+        for i, (config, trials) in enumerate(groups.items()):
             starts = [t.rows[0][x_key] for t in trials if t.rows]
             points = default_points(trials, x_key, count=60)
             xs = [x for x in points if x >= max(starts, default=math.inf)]
@@ -376,14 +383,16 @@ def plot(groups: dict[str, list[Trial]], metric: str, smooth: int, confidence: f
                 continue
             stats = [t_interval([value_at(t.rows, x_key, x, metric, smooth) for t in trials], confidence) for x in xs]
             means = np.array([s.mean for s in stats])
-            line, = ax.plot(xs, means, label=f"{config} (n={len(trials)})")
+            ax.plot(xs, means, color=f"C{i % 10}", label=f"{config} (n={len(trials)})")
             low, high = np.array([s.low for s in stats]), np.array([s.high for s in stats])
             if np.isfinite(low).any():
-                ax.fill_between(xs, low, high, color=line.get_color(), alpha=0.2, linewidth=0)
+                ax.fill_between(xs, low, high, color=f"C{i % 10}", alpha=0.2, linewidth=0)
         ax.set_xlabel(label)
         ax.set_ylabel(metric)
         ax.grid(alpha=0.3)
-    fig.axes[0].legend(fontsize=8)
+    for ax in fig.axes:
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=8)
     fig.suptitle(f"{metric}: mean and {100 * confidence:g} % t-interval over seeds")
     fig.tight_layout()
     fig.savefig(path, dpi=110)

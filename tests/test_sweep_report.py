@@ -127,17 +127,24 @@ def test_the_report_of_the_test_rounds_in_returns_npz(tmp_path):
     """``test:`` metrics: the deterministic test rounds of train --eval-every-episodes, at each round's env steps
     (the test episodes labelled with the round) and wall-clock."""
     sweep_dir = tmp_path / "sweep"
-    for seed, heads in ((1, [0.2, 0.6]), (2, [0.4, 1.0])):
+    for seed, heads in ((1, [0.2, 0.6]), (2, [0.4, 1.0]), (3, None)):
         trial = _trial("ppo", seed, [0, 0])
         _write_trial(sweep_dir, trial)
+        if heads is None:
+            continue
         np.savez(sweep_dir / trial.name / "returns.npz", round_episode=np.array([25, 50]),
                  round_return_mean=np.array([1.0, 2.0]), round_head_above_water=np.array(heads),
                  test_episode=np.array([25, 25, 50, 50]), test_env_steps=np.array([300, 300, 700, 700]),
                  test_wall_time=np.array([3.0, 3.5, 7.0, 7.5]))
+    np.savez(sweep_dir / "algo=ppo,seed=3" / "returns.npz", round_episode=np.array([25]),
+             round_return_mean=np.array([1.0]), round_head_above_water=np.array([0.9]),
+             test_episode=np.array([25]), test_env_steps=np.array([200]), test_wall_time=np.array([2.0]))
     paths = report(sweep_dir, metric="test:head_above_water", steps=(300, 699, 700), wall=(7.5,))
     md = paths["md"].read_text()
+    # seed 3's rounds end at 200 steps: no value at the points, and the cells say the interval is over 2 seeds
     # at 300 steps: 0.2, 0.4 -> 0.3 ± 12.7062 * 0.1; at 699 the same rounds; at 700: 0.6, 1.0 -> 0.8 ± 12.7062 * 0.2
-    assert "| algo=ppo | 2 | 0.3 [-0.9706, 1.571] | 0.3 [-0.9706, 1.571] | 0.8 [-1.741, 3.341] |" in md
-    assert "| algo=ppo | 2 | 0.8 [-1.741, 3.341] |" in md.split("at fixed wall-clock")[1]
+    assert ("| algo=ppo | 3 | 0.3 [-0.9706, 1.571] (n=2) | 0.3 [-0.9706, 1.571] (n=2) | 0.8 [-1.741, 3.341] (n=2) |"
+            in md)
+    assert "| algo=ppo | 3 | 0.8 [-1.741, 3.341] (n=2) |" in md.split("at fixed wall-clock")[1]
     with pytest.raises(ReportError, match="holds no trial"):
         report(tmp_path)
