@@ -76,9 +76,9 @@ class SimParams:
     """self-collision stiffness [N/m]"""
     self_damping: float = 30.0
     """self-collision damping along the normal [N·s/m]"""
-    bar_stiffness: float = 2.0e4
-    """penalty stiffness between a body's sphere proxies and the bar (``Grips.bar``) [N/m]"""
-    bar_damping: float = 200.0
+    bar_stiffness: float = 1.0e5
+    """penalty stiffness between a body's geoms and the bar (``Grips.bar_*``) [N/m]"""
+    bar_damping: float = 1000.0
     """damping of that contact along its normal [N·s/m]"""
     grip_time_constant: float = 0.0
     """time constant of the grips' drift correction [s]; 0: deadbeat (a position error is corrected in one step)"""
@@ -105,7 +105,7 @@ class SimParams:
 @dataclass
 class Grips:
     """Points of the body held at fixed world points (loop closures; each a ball joint, 3 constraint rows), and an
-    optional bar (a fixed capsule) the body's sphere proxies collide with.
+    optional bar (a fixed capsule, treated as its infinite axis) the body's geoms collide with.
 
     Each grip's path to the root must meet the others' only at the root (the two arms of a humanoid)."""
 
@@ -295,9 +295,9 @@ class Model:
             self.sphere_radius.from_numpy(radii.astype(fnp))
         if len(pairs):
             self.pair.from_numpy(pairs)
-        self._init_grips(grips, bodies)
+        self._init_grips(grips)
 
-    def _init_grips(self, grips: Grips | None, sphere_bodies: np.ndarray) -> None:
+    def _init_grips(self, grips: Grips | None) -> None:
         """Grip fields and the static paths of the grips' loop closures (see ``Simulator._grip_*``)."""
         real, fnp = runtime.real(), runtime.numpy_real()
         G = 0 if grips is None else len(grips.body)
@@ -315,16 +315,17 @@ class Model:
             self.grip_point.from_numpy(np.asarray(grips.point, dtype=fnp))
             self.grip_anchor.from_numpy(np.asarray(grips.anchor, dtype=fnp))
         self.has_bar = grips is not None and grips.bar_from is not None and grips.bar_radius > 0
-        # the bar touches every sphere proxy but those of the gripping bodies (the hands close around it)
-        self.bar_spheres = [i for i, b in enumerate(sphere_bodies) if int(b) not in self.grip_bodies] \
+        # the bar touches every geom but those of the gripping bodies (the hands close around it), each geom as
+        # the capsule along its z axis inscribed in its box (exact for capsules and spheres)
+        self.bar_geoms = [g for g in range(self.ng) if int(self.spec.geom_body[g]) not in self.grip_bodies] \
             if self.has_bar else []
-        self.num_bar_spheres = len(self.bar_spheres)
-        self.bar_sphere = ti.field(ti.i32, max(self.num_bar_spheres, 1))
+        self.num_bar_geoms = len(self.bar_geoms)
+        self.bar_geom = ti.field(ti.i32, max(self.num_bar_geoms, 1))
         self.bar_from = ti.Vector.field(3, real, ())
         self.bar_to = ti.Vector.field(3, real, ())
         self.bar_radius = ti.field(real, ())
         if self.has_bar:
-            self.bar_sphere.from_numpy(np.array(self.bar_spheres, dtype=np.int32))
+            self.bar_geom.from_numpy(np.array(self.bar_geoms, dtype=np.int32))
             self.bar_from[None] = np.asarray(grips.bar_from, dtype=fnp).tolist()
             self.bar_to[None] = np.asarray(grips.bar_to, dtype=fnp).tolist()
             self.bar_radius[None] = float(grips.bar_radius)

@@ -101,7 +101,7 @@ class Simulator:
         self.grip_force = ti.Vector.field(3, real, (N, max(G, 1)), needs_grad=g)  # world force on each grip [N]
         self.du = ti.field(real, (N, nb), needs_grad=g)
         self.dpn, self.dpf = (ti.Vector.field(3, real, N, needs_grad=g) for _ in range(2))
-        self.bar_touch = ti.field(ti.i32, (N, max(model.num_bar_spheres, 1)))
+        self.bar_touch = ti.field(ti.i32, (N, max(model.num_bar_geoms, 1)))
         self.diag = ti.field(real, (N, 12))   # kinetic, potential, momentum (3), angular momentum (3), COM (3), mass
         self.refresh_every = 1 if water is None else int(water.refresh_every)
         self.has_water = water is not None
@@ -257,15 +257,9 @@ class Simulator:
                     for k in range(8):
                         self.corner_near[e, g * 8 + k] = 0
         if ti.static(m.has_bar):
-            a, z = m.bar_from[None], m.bar_to[None]
-            axis = z - a
-            for i in range(m.num_bar_spheres):
-                s = m.bar_sphere[i]
-                b = m.sphere_body[s]
-                c = self.pw[e, b] + mv(self.Rw[e, b], m.sphere_pos[s])
-                t = ti.min(ti.max((c - a).dot(axis) / axis.norm_sqr(), 0.0), 1.0)
-                rr = m.sphere_radius[s] + m.bar_radius[None]
-                self.bar_touch[e, i] = ti.cast((c - a - t * axis).norm_sqr() + 1e-12 < rr * rr, ti.i32)
+            for i in range(m.num_bar_geoms):
+                gap = self._bar_gap(e, i)
+                self.bar_touch[e, i] = ti.cast(gap[3] > 0, ti.i32)
         if ti.static(m.has_pairs):
             for i in range(m.num_spheres):
                 b = m.sphere_body[i]
@@ -564,23 +558,37 @@ class Simulator:
             self.du[e, b] = du
 
     @ti.func
-    def _bar_contact(self, e, i):
-        """Penalty contact of bar-sphere i (an index into ``bar_sphere``) with the bar capsule."""
+    def _bar_gap(self, e, i):
+        """Bar-geom i (an index into ``bar_geom``): its body, the point of its axis nearest the bar's axis (world),
+        the unit normal from the bar to it and the penetration [m]. The geom is the capsule along its z axis
+        inscribed in its box (radius: its x half extent), the bar its infinite axis (the body stays between its
+        ends)."""
         m = self.model
-        s = m.bar_sphere[i]
-        b = m.sphere_body[s]
-        c = self.pw[e, b] + mv(self.Rw[e, b], m.sphere_pos[s])
-        a, z = m.bar_from[None], m.bar_to[None]
-        axis = z - a
-        t = ti.min(ti.max((c - a).dot(axis) / axis.norm_sqr(), 0.0), 1.0)
-        d = c - (a + t * axis)
+        g = m.bar_geom[i]
+        b = m.geom_body[g]
+        R = self.Rw[e, b]
+        half = m.geom_half[g]
+        centre = self.pw[e, b] + mv(R, m.geom_pos[g])
+        G = m.geom_rot[g]
+        axis = mv(R, ti.Vector([G[0, 2], G[1, 2], G[2, 2]])) * ti.max(half[2] - half[0], 0.0)
+        u = (m.bar_to[None] - m.bar_from[None]).normalized()
+        rel = centre - m.bar_from[None]
+        c_perp = rel - rel.dot(u) * u
+        v_perp = axis - axis.dot(u) * u
+        t = ti.min(ti.max(-c_perp.dot(v_perp) / (v_perp.norm_sqr() + 1e-12), -1.0), 1.0)
+        d = c_perp + t * v_perp
         dist = ti.sqrt(d.norm_sqr() + 1e-12)
-        pen = m.sphere_radius[s] + m.bar_radius[None] - dist
-        n = d / dist
-        vn = self._point_velocity(e, b, c).dot(n)
+        return b, centre + t * axis, d / dist, half[0] + m.bar_radius[None] - dist
+
+    @ti.func
+    def _bar_contact(self, e, i):
+        """Penalty contact of bar-geom i with the bar, along the normal."""
+        m = self.model
+        b, point, n, pen = self._bar_gap(e, i)
+        vn = self._point_velocity(e, b, point).dot(n)
         f = ti.max(m.params.bar_stiffness * pen - m.params.bar_damping * vn, 0.0) * n
         self.ext_f[e, b] += f
-        self.ext_t[e, b] += (c - self.pw[e, b]).cross(f)
+        self.ext_t[e, b] += (point - self.pw[e, b]).cross(f)
 
     @ti.func
     def _integrate_dof(self, t, e, k):
@@ -637,7 +645,7 @@ class Simulator:
                 if self.pair_touch[e, k]:
                     self._self_collision_pair(e, k)
         if ti.static(m.has_bar):
-            for i in range(m.num_bar_spheres):
+            for i in range(m.num_bar_geoms):
                 if self.bar_touch[e, i]:
                     self._bar_contact(e, i)
 
@@ -782,7 +790,7 @@ class Simulator:
         m = self.model
         corners = ti.static(m.ng * 8 if m.params.floor else 0)
         pairs = ti.static(m.num_pairs if m.has_pairs else 0)
-        bars = ti.static(m.num_bar_spheres)
+        bars = ti.static(m.num_bar_geoms)
         ti.loop_config(serialize=self.serial_levels)
         for e, c in ti.ndrange(self.N, corners + pairs + bars):
             if c < corners:
