@@ -163,7 +163,8 @@ class BarVectorEnv(SwimVectorEnv):
     straight in a handstand on the bar (computed from the model; the learning goal is a fraction of it).
 
     Task metrics in ``info``: ``bar_angle`` [rad] (0 hanging, +-pi on top), ``com_height`` above the bar [m],
-    ``grip_error`` (the farther hand's distance from its grip point [m]).
+    ``grip_error`` (the farther hand's distance from its grip point [m]), ``step_reward_fraction`` (reward /
+    ``max_step_reward``; the learning goal: its episode mean >= 0.8 from every start pose).
 
     Episodes end by time-out (``truncated``) unless the simulation blows up (non-finite, too fast, or a hand
     5 cm off the bar): that env is reset, flagged (``info["blown_up"]``, ``terminated``) and gets zeros.
@@ -334,7 +335,8 @@ class BarVectorEnv(SwimVectorEnv):
 
     def _task_info(self, parts: dict, clean) -> dict:
         return {"bar_angle": clean(parts["angle"]).detach(), "com_height": clean(parts["com_height"]).detach(),
-                "grip_error": clean(parts["grip_error"]).detach()}
+                "grip_error": clean(parts["grip_error"]).detach(),
+                "step_reward_fraction": clean(parts["heights"].sum(dim=1)).detach() / self.max_step_reward}
 
     # ------------------------------------------------------------------ rendering
     def scene(self, env: int = 0):

@@ -2,7 +2,9 @@
 policy of an actor and its normaliser, and loading both from a checkpoint.
 
 ``info["head_above_water"]`` (mean = fraction of steps), ``info["head_height"]`` (head centre above the local
-surface, m; negative under water) and ``info["forward_velocity"]`` (m/s) are averaged when the env reports them.
+surface, m; negative under water), ``info["forward_velocity"]`` (m/s) and the high bar's
+``info["step_reward_fraction"]`` (the step's reward / the maximum per-step reward) are averaged when the env
+reports them.
 """
 from __future__ import annotations
 
@@ -19,18 +21,19 @@ from .networks import GaussianActor
 from .normalization import ObsNormalizer
 from .rollout import get_autoreset_mode
 
-METRICS = ("head_above_water", "head_height", "forward_velocity")
+METRICS = ("head_above_water", "head_height", "forward_velocity", "step_reward_fraction")
 
 
 @torch.no_grad()
 def evaluate_policy(env, actor: GaussianActor, normalizer: ObsNormalizer, num_trajs: int, deterministic: bool = True,
-                    seed: int | None = None, max_steps: int = 1_000_000) -> dict:
+                    seed: int | None = None, max_steps: int = 1_000_000, options: dict | None = None) -> dict:
     """Run ``num_trajs`` complete episodes in the vector ``env`` (spread evenly over its envs).
 
     Returns ``return_mean``, ``return_std``, ``length_mean``, ``returns`` and ``lengths`` (lists) and, when the env's
     info has them,
     the per-step means of ``METRICS``. The normaliser is not updated. ``max_steps`` (vector steps) guards against
-    envs that never end an episode.
+    envs that never end an episode. ``options`` go to the first reset (the bar's ``{"pose": k}``: with
+    ``num_trajs`` = the env's ``num_envs`` every episode starts from pose k).
     """
     n = env.num_envs
     mode = get_autoreset_mode(env)
@@ -39,7 +42,7 @@ def evaluate_policy(env, actor: GaussianActor, normalizer: ObsNormalizer, num_tr
     pending = np.zeros(n, dtype=bool)
     episodes = EpisodeStats(n, keys=METRICS)
     policy = numpy_policy(actor, normalizer, env.single_action_space, deterministic, seed)
-    obs, _ = env.reset(seed=seed)
+    obs, _ = env.reset(seed=seed, options=options)
     for _ in range(max_steps):
         if len(episodes.returns) >= num_trajs:
             break
