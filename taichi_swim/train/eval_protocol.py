@@ -156,6 +156,9 @@ def plot_returns(data: dict[str, np.ndarray], path, every: int = 0) -> Path:
                         label="test episode")
         ax_test.plot(data["round_episode"], data["round_return_mean"], color="tab:orange", marker="o",
                      markersize=3, label="round mean")
+    else:
+        ax_test.text(0.5, 0.5, "no test rounds (--eval-every-episodes 0)", ha="center", va="center",
+                     transform=ax_test.transAxes)
     for ax, title in ((ax_train, "training episodes"), (ax_test, "test episodes (deterministic)")):
         ax.set_xlabel("training episode")
         ax.set_title(title)
