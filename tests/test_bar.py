@@ -148,17 +148,21 @@ def test_passive_swing_does_not_gain_energy():
     for change, bound in ((undamped, None), (rigid, 0.005)):
         mj, grips, sim = build_sim(1, change)
         if bound is None:
-            start = load_poses()["q"][1]
+            bottom, start = load_poses()["q"][0], load_poses()["q"][1]
         else:
             from taichi_swim.envs.bar import hanging_start
-            start = turned(hanging_start(mj, (grips.bar_from + grips.bar_to) / 2), grips, np.pi / 4)
+            bottom = hanging_start(mj, (grips.bar_from + grips.bar_to) / 2)
+            start = turned(bottom, grips, np.pi / 4)
+        sim.set_state(0, bottom[None], np.zeros((1, sim.model.nv)))
+        swing = -passive_energy(sim, mj.spec)[0]
         sim.set_state(0, start[None], np.zeros((1, sim.model.nv)))
         e0 = passive_energy(sim, mj.spec)[0]
+        swing += e0                      # the swing's energy: the start's above the hanging pose's
+        assert swing > 20, swing
         energies = swing_energies(mj, sim, 30.0)[:, 0]
-        swing = e0 - energies.min()
         print(f"{'rigid' if bound else 'model'} body: energy {e0:.2f} J, largest gain {energies.max() - e0:+.4f} J, "
               f"after 30 s {energies[-1] - e0:+.3f} J")
-        assert energies.max() <= e0 + 1e-3 * max(swing, 1.0)
+        assert energies.max() <= e0 + 1e-3 * swing
         if bound is not None:
             assert abs(energies[-1] - e0) < bound * swing, (e0 - energies[-1]) / swing
 

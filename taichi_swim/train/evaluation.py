@@ -92,6 +92,8 @@ def format_evaluation(result: dict) -> str:
         text += f", mean head height {result['head_height']:+.3f} m above the surface"
     if "forward_velocity" in result:
         text += f", forward velocity {result['forward_velocity']:.3f} m/s"
+    if "step_reward_fraction" in result:
+        text += f", mean step reward {100 * result['step_reward_fraction']:.1f}% of the maximum"
     return text
 
 
