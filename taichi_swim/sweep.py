@@ -449,13 +449,18 @@ def wait_for_stopped_runs(sweep_dir: Path, names: list[str], timeout: float = 60
 
 
 def _alive(pid: int) -> bool:
+    """True while process ``pid`` runs (a zombie, exited but not yet reaped by its parent, does not)."""
     try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] not in ("Z", "X")
+    except FileNotFoundError:
         return False
-    except PermissionError:
+    except OSError:                              # no /proc: not Linux
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
         return True
-    return True
 
 
 def _progress_callback(keys: list[str], sweep_dir: Path):

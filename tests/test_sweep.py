@@ -8,13 +8,18 @@ import json
 import os
 import re
 import shutil
+import socket
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import pytest
 import ray
 
 import toy_envs
-from taichi_swim.sweep import SweepError, main, param_args, parse_axis, train_flags, trial_name
+from taichi_swim.sweep import (SweepError, main, param_args, parse_axis, train_flags, trial_name,
+                               wait_for_stopped_runs)
 
 TESTS = str(Path(__file__).parent)
 # 128 env steps per PPO iteration: 8 envs x 16 steps; 4 iterations with --num-env-steps 512
@@ -96,6 +101,29 @@ def test_bad_sweep_settings_exit_2_before_ray_starts(tmp_path, capsys):
     assert not ray.is_initialized()          # the settings were refused before Ray started
     assert main(["--report", str(tmp_path)]) == 2
     assert "holds no trial" in capsys.readouterr().err
+
+
+def test_a_stopped_sweep_waits_for_its_runs_still_saving_a_checkpoint(tmp_path):
+    """After Tune ends, a train run of this machine that is still going (SIGTERM, saving latest.pt) is waited for;
+    finished runs, runs of other hosts and dead processes are not."""
+    run = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(1.5)"])
+    records = {"going": dict(status="running", pid=run.pid, host=socket.gethostname()),
+               "other-host": dict(status="running", pid=run.pid, host="elsewhere"),
+               "done": dict(status="done", pid=run.pid, host=socket.gethostname())}
+    for name, record in records.items():
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "sweep_trial.json").write_text(json.dumps(record))
+    t0 = time.monotonic()
+    wait_for_stopped_runs(tmp_path, ["other-host", "done"])
+    assert time.monotonic() - t0 < 0.5 and run.poll() is None
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        wait_for_stopped_runs(tmp_path, ["going", "other-host", "done"])
+    assert run.poll() is not None or run.wait(timeout=0.5) == 0      # it returned once the run had exited
+    assert out.getvalue() == f"waiting for going (pid {run.pid}) to stop with a checkpoint\n"
+    t0 = time.monotonic()
+    wait_for_stopped_runs(tmp_path, ["going"])                       # its process is gone now
+    assert time.monotonic() - t0 < 0.5
 
 
 def test_a_sweep_writes_each_trials_run_directory_and_the_report(swept):
