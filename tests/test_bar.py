@@ -80,13 +80,29 @@ def test_loader_missing_file(tmp_path):
 
 
 # ---------------------------------------------------------------------------------------------- the engine
-def build_sim(num_envs, spec_change=None, dt=None):
-    from taichi_swim.kernels.articulation import Model, SimParams
-    from taichi_swim.kernels.dynamics import Simulator
+NUM_ENVS = 8      # every simulator-level test shares one compiled simulator of 8 envs (the pool's)
+
+
+def build_sim(spec_change=None):
+    """(the loaded model, its grips, a pooled simulator of NUM_ENVS envs with the bar env's settings): the model's
+    spec, or ``spec_change(spec)`` (same tree, other masses or joint parameters: the pool reloads them)."""
+    from taichi_swim.kernels import pool
+    from taichi_swim.kernels.articulation import SimParams
     mj, grips = bar_model()
     spec = mj.spec if spec_change is None else spec_change(mj.spec)
-    model = Model(spec, SimParams(dt=dt or BarConfig().dt, position_control=False, floor=False), grips=grips)
-    return mj, grips, Simulator(model, num_envs, time_len=11)
+    sim = pool.acquire(spec, SimParams(dt=BarConfig().dt, position_control=False, floor=False), NUM_ENVS, 11,
+                       grips=grips)
+    return dataclasses.replace(mj, spec=spec), grips, sim
+
+
+@pytest.fixture
+def release():
+    """Return the simulators a test acquired to the pool."""
+    from taichi_swim.kernels import pool
+    sims = []
+    yield sims.append
+    for sim in sims:
+        pool.release(sim)
 
 
 def grip_errors(mj, sim):
@@ -95,17 +111,17 @@ def grip_errors(mj, sim):
                      for b, c, a in zip(mj.grip_body, mj.grip_point, mj.grip_anchor)], axis=1)
 
 
-def test_grips_hold_through_60_s_of_random_maximum_torques():
-    """16 envs, random +-maximum torque on every motor, switched every control step, for 60 s: the hands stay
-    within 2 mm of their grip points and nothing is non-finite."""
-    mj, _, sim = build_sim(16)
-    poses = load_poses()["q"]
-    q = poses[np.arange(16) % len(poses)]
-    sim.set_state(0, q, np.zeros((16, sim.model.nv)))
+def test_grips_hold_through_60_s_of_random_maximum_torques(release):
+    """8 envs from the 8 start poses, random +-maximum torque on every motor, switched every control step, for
+    60 s: the hands stay within 2 mm of their grip points and nothing is non-finite (64 envs:
+    benchmarks/bench_bar.py)."""
+    mj, _, sim = build_sim()
+    release(sim)
+    sim.set_state(0, load_poses()["q"], np.zeros((NUM_ENVS, sim.model.nv)))
     rng = np.random.default_rng(1)
     worst = 0.0
     for _ in range(int(60.0 / (10 * BarConfig().dt))):
-        sim.set_control(tau=rng.choice([-1.0, 1.0], (16, sim.model.nj)) * mj.spec.joint_max_torque[1:])
+        sim.set_control(tau=rng.choice([-1.0, 1.0], (NUM_ENVS, sim.model.nj)) * mj.spec.joint_max_torque[1:])
         sim.steps(0, 10)
         sim.copy_slot(10, 0)
         sim.kinematics(0)
@@ -145,21 +161,23 @@ def test_passive_swing_does_not_gain_energy():
     """Released at 45 degrees without joint damping, the body swings for 30 s: (1) the model's own body (joints
     flopping onto their ranges' ends, whose limit dampers take energy) never gains energy; (2) the body made
     rigid (stiff joints: the grips are the only place energy could go) keeps it within 0.5 % of the swing's."""
+    from taichi_swim.kernels import pool
     for change, bound in ((undamped, None), (rigid, 0.005)):
-        mj, grips, sim = build_sim(1, change)
+        mj, grips, sim = build_sim(change)
         if bound is None:
             bottom, start = load_poses()["q"][0], load_poses()["q"][1]
         else:
             from taichi_swim.envs.bar import hanging_start
             bottom = hanging_start(mj, (grips.bar_from + grips.bar_to) / 2)
             start = turned(bottom, grips, np.pi / 4)
-        sim.set_state(0, bottom[None], np.zeros((1, sim.model.nv)))
+        sim.set_state(0, np.tile(bottom, (NUM_ENVS, 1)), np.zeros((NUM_ENVS, sim.model.nv)))
         swing = -passive_energy(sim, mj.spec)[0]
-        sim.set_state(0, start[None], np.zeros((1, sim.model.nv)))
+        sim.set_state(0, np.tile(start, (NUM_ENVS, 1)), np.zeros((NUM_ENVS, sim.model.nv)))
         e0 = passive_energy(sim, mj.spec)[0]
         swing += e0                      # the swing's energy: the start's above the hanging pose's
         assert swing > 20, swing
         energies = swing_energies(mj, sim, 30.0)[:, 0]
+        pool.release(sim)
         print(f"{'rigid' if bound else 'model'} body: energy {e0:.2f} J, largest gain {energies.max() - e0:+.4f} J, "
               f"after 30 s {energies[-1] - e0:+.3f} J")
         assert energies.max() <= e0 + 1e-3 * swing
@@ -178,10 +196,11 @@ def turned(q, grips, angle):
     return out
 
 
-def test_small_swings_have_the_compound_pendulum_period():
+def test_small_swings_have_the_compound_pendulum_period(release):
     """Joints made stiff (a rigid body), hanging from both grips, released 0.05 rad off: the swing's period equals
     2 pi sqrt(I / (m g d)) about the bar (I, d from the model's masses and inertias) within 1 %."""
-    mj, grips, sim = build_sim(1, rigid, dt=0.0005)
+    mj, grips, sim = build_sim(rigid)
+    release(sim)
     spec = mj.spec
     from taichi_swim.envs.bar import hanging_start
     centre = (grips.bar_from + grips.bar_to) / 2
@@ -195,7 +214,7 @@ def test_small_swings_have_the_compound_pendulum_period():
         inertia_y += (R[b] @ spec.body_inertia[b] @ R[b].T)[1, 1] + spec.body_mass[b] * (c[0] ** 2 + c[2] ** 2)
     d = np.hypot(*(com - centre)[[0, 2]])
     period = 2 * np.pi * np.sqrt(inertia_y / (mass * 9.81 * d))
-    sim.set_state(0, turned(q, grips, 0.05)[None], np.zeros((1, sim.model.nv)))
+    sim.set_state(0, np.tile(turned(q, grips, 0.05), (NUM_ENVS, 1)), np.zeros((NUM_ENVS, sim.model.nv)))
     xs, dt = [], sim.model.params.dt
     for _ in range(int(3.2 * period / (10 * dt))):
         sim.steps(0, 10)
@@ -208,7 +227,7 @@ def test_small_swings_have_the_compound_pendulum_period():
     assert measured == pytest.approx(period, rel=0.01), (measured, period)
 
 
-def test_zero_torque_trajectories_match_mujoco():
+def test_zero_torque_trajectories_match_mujoco(release):
     """From each of the 8 start poses with zero torque, the COM height over the first 2 s agrees with MuJoCo's
     (the same file: its connect equalities, joint limits and contacts, RK4 at 3 ms). MuJoCo's constraints are
     soft; their time constants are set to 2 steps (6 ms, the stiffest its refsafe allows): at the file's default
@@ -216,9 +235,10 @@ def test_zero_torque_trajectories_match_mujoco():
     the bar. Tolerance 2 cm; 5 cm for poses 4 and 5, where the body comes down against the bar within the first
     second and our penalty contact (1e5 N/m) meets MuJoCo's soft contact (without the bar's contact in both,
     every pose agrees within 2 cm). A wrong inertia, joint axis or grip parts them by decimetres."""
-    mj, _, sim = build_sim(8)
+    mj, _, sim = build_sim()
+    release(sim)
     poses = load_poses()["q"]
-    sim.set_state(0, poses, np.zeros((8, sim.model.nv)))
+    sim.set_state(0, poses, np.zeros((NUM_ENVS, sim.model.nv)))
     m = mujoco.MjModel.from_xml_path(str(MODEL_FILE))
     floor = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "floor")
     m.geom_contype[floor] = m.geom_conaffinity[floor] = 0          # the feet never reach it; ours has none
@@ -242,6 +262,19 @@ def test_zero_torque_trajectories_match_mujoco():
 
 
 # ---------------------------------------------------------------------------------------------- the env
+def test_check_env_and_hanging_start():
+    """gymnasium's checker on the single env (first: it returns its simulator to the pool for the tests after)."""
+    import gymnasium as gym
+    from gymnasium.utils.env_checker import check_env
+
+    import taichi_swim.envs  # noqa: F401
+    env = gym.make("taichi_swim/HumanoidBar-v0", random_start=False)
+    check_env(env.unwrapped, skip_render_check=True)
+    env.reset(seed=3)
+    np.testing.assert_allclose(env.unwrapped.vec.state.q.numpy()[0], load_poses()["q"][0], atol=1e-6)
+    env.close()
+
+
 @pytest.fixture(scope="module")
 def bar_env():
     from taichi_swim.envs.bar import BarVectorEnv
@@ -270,18 +303,6 @@ def test_env_contract(bar_env):
         env.reset(options={"pose": 8})
 
 
-def test_check_env_and_hanging_start():
-    import gymnasium as gym
-    from gymnasium.utils.env_checker import check_env
-
-    import taichi_swim.envs  # noqa: F401
-    env = gym.make("taichi_swim/HumanoidBar-v0", random_start=False)
-    check_env(env.unwrapped, skip_render_check=True)
-    env.reset(seed=3)
-    np.testing.assert_allclose(env.unwrapped.vec.state.q.numpy()[0], load_poses()["q"][0], atol=1e-6)
-    env.close()
-
-
 def test_nan_action_and_blow_up_reset(bar_env):
     env = bar_env
     env.reset(seed=1)
@@ -296,11 +317,10 @@ def test_nan_action_and_blow_up_reset(bar_env):
     np.testing.assert_allclose(env.state.qd.numpy()[0, :6], 0.0)      # reset to a start pose at rest
 
 
-def test_reward_gradient_through_the_grips_matches_finite_differences():
+def test_reward_gradient_through_the_grips_matches_finite_differences(bar_env):
     """The reward summed over 16 control steps (float64), through diff_step and the grips' loop closure: its
     gradient w.r.t. the action sequence matches central finite differences along random directions."""
-    from taichi_swim.envs.bar import BarVectorEnv
-    env = BarVectorEnv(1, reset_noise_qd=0.0, random_start=False)
+    env = bar_env
     rng = np.random.default_rng(5)
     actions = torch.tensor(rng.uniform(-0.5, 0.5, (16, 1, env.nj)))
 
@@ -311,7 +331,4 @@ def test_reward_gradient_through_the_grips_matches_finite_differences():
             _, reward, _, _, _ = env.diff_step(a, dtype=torch.float64)
             total = total + reward.sum()
         return total
-    try:
-        check_directional(loss, [actions], ["total_reward"], rng)
-    finally:
-        env.close()
+    check_directional(loss, [actions], ["total_reward"], rng)
