@@ -152,9 +152,11 @@ def undamped(spec):
 
 
 def rigid(spec):
-    """The model without joint damping and with stiff joints: a rigid body (springs towards the zero pose)."""
-    return dataclasses.replace(spec, joint_damping=np.zeros(spec.num_bodies),
-                               joint_stiffness=np.full(spec.num_bodies, 2e5))
+    """The model without joint damping and with stiff joints, no joint ranges: a rigid body in the zero pose (the
+    knees' range excludes 0, and a range's limit spring is not in ``passive_energy``)."""
+    nb = spec.num_bodies
+    return dataclasses.replace(spec, joint_damping=np.zeros(nb), joint_stiffness=np.full(nb, 2e5),
+                               joint_lower=np.full(nb, -np.inf), joint_upper=np.full(nb, np.inf))
 
 
 def test_passive_swing_does_not_gain_energy():

@@ -342,6 +342,10 @@ class Model:
         self.damping.from_numpy(spec.joint_damping.astype(fnp))
         self.armature.from_numpy(spec.joint_armature.astype(fnp))
         self.stiffness.from_numpy(spec.joint_stiffness.astype(fnp))
+        self.lower.from_numpy(np.where(np.isfinite(spec.joint_lower), spec.joint_lower, 0.0).astype(fnp))
+        self.upper.from_numpy(np.where(np.isfinite(spec.joint_upper), spec.joint_upper, 0.0).astype(fnp))
+        self.has_lower.from_numpy(np.isfinite(spec.joint_lower).astype(np.int32))
+        self.has_upper.from_numpy(np.isfinite(spec.joint_upper).astype(np.int32))
         self.spec = spec
 
     def set_max_torque(self, values) -> None:
