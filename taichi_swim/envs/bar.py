@@ -21,7 +21,7 @@ import torch
 from .. import runtime
 from ..kernels import pool
 from ..kernels.articulation import Grips, SimParams, reference_body_poses
-from ..kernels.state import Control, State, place
+from ..kernels.state import Control, State
 from ..model.mjcf import MjcfModel, _quat_mat, load_mjcf
 from ..model.spec import mat_to_quat
 from .swim import SwimEnv, SwimVectorEnv
@@ -264,17 +264,7 @@ class BarVectorEnv(SwimVectorEnv):
             pose = self._rng.integers(0, len(self.start_poses), n)
         else:
             pose = np.zeros(n, dtype=np.int64)
-        q = self.start_poses[pose]
-        qd = np.zeros((n, self.model.nv))
-        qd[:, 6:] = self._rng.uniform(-c.reset_noise_qd, c.reset_noise_qd, (n, self.nj))
-        rows = torch.from_numpy(np.asarray(envs))
-        self.state.q[rows] = torch.from_numpy(q).to(self.state.q.dtype)
-        self.state.qd[rows] = torch.from_numpy(qd).to(self.state.qd.dtype)
-        mask = np.zeros(self.num_envs, dtype=bool)
-        mask[envs] = True
-        place(self.sim, self.state, mask)
-        self.elapsed[envs] = 0
-        self.episode_return[envs] = 0.0
+        self._start_envs(envs, self.start_poses[pose])
         self.episode_pose[envs] = pose
 
     def _stagger(self, options: dict | None) -> None:

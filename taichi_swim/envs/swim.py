@@ -290,8 +290,17 @@ class SwimVectorEnv(VectorEnv):
         q[:, :3] = (0.0, 0.0, c.torso_start)
         q[:, 3:7] = (1.0, 0.0, 0.0, 0.0)
         q[:, 7:] = self._rng.uniform(-c.reset_noise_q, c.reset_noise_q, (n, self.nj))
+        self._start_envs(envs, q)
+        if c.mass_scale_range is not None:
+            self.episode_mass_scale[envs] = self._rng.uniform(*c.mass_scale_range, n)
+
+    def _start_envs(self, envs: np.ndarray, q: np.ndarray) -> None:
+        """Start the listed envs' episodes at coordinates q (len(envs), nq), joint rates drawn within
+        ``reset_noise_qd``, the root at rest; zero targets, elapsed steps and returns."""
+        n = len(envs)
         qd = np.zeros((n, self.model.nv))
-        qd[:, 6:] = self._rng.uniform(-c.reset_noise_qd, c.reset_noise_qd, (n, self.nj))
+        noise = self.config.reset_noise_qd
+        qd[:, 6:] = self._rng.uniform(-noise, noise, (n, self.nj))
         rows = torch.from_numpy(np.asarray(envs))
         self.state.q[rows] = torch.from_numpy(q).to(self.state.q.dtype)
         self.state.qd[rows] = torch.from_numpy(qd).to(self.state.qd.dtype)
@@ -301,8 +310,6 @@ class SwimVectorEnv(VectorEnv):
         self.targets[envs] = 0.0
         self.elapsed[envs] = 0
         self.episode_return[envs] = 0.0
-        if c.mass_scale_range is not None:
-            self.episode_mass_scale[envs] = self._rng.uniform(*c.mass_scale_range, n)
 
     def _apply_extra_weight(self, state: State) -> None:
         """control.body_force / body_torque: the weight of (episode_mass_scale - mass_scale) of each body's mass,
