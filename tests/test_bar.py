@@ -336,3 +336,21 @@ def test_reward_gradient_through_the_grips_matches_finite_differences(bar_env):
             total = total + reward.sum()
         return total
     check_directional(loss, [actions], ["total_reward"], rng)
+
+
+def test_render_frame_shows_body_and_bar(bar_env):
+    """The offscreen frame (side-on to the bar) changes when the bar or the body is left out of the scene."""
+    import dataclasses as dc
+
+    from taichi_swim.render.renderer import Renderer
+    env = bar_env
+    env.reset(seed=0, options={"pose": 2})
+    frame = env.render_frame(0, 160, 120)
+    assert frame.shape == (120, 160, 3) and frame.dtype == np.uint8
+    scene = env.scene(0)
+    camera = env.camera()
+    renderer = Renderer(160, 120)
+    no_bar = renderer.render(dc.replace(scene, bar_height=None), camera)
+    no_body = renderer.render(dc.replace(scene, centers=scene.centers + np.array([0.0, 0.0, 50.0])), camera)
+    assert (np.abs(frame.astype(int) - no_bar).sum(axis=2) > 30).sum() >= 4       # the bar's pixels
+    assert (np.abs(frame.astype(int) - no_body).sum(axis=2) > 30).sum() >= 200    # the body's pixels

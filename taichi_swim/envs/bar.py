@@ -339,14 +339,18 @@ class BarVectorEnv(SwimVectorEnv):
         return Scene(centers=centres, rotations=rot, half_extents=m.geom_half.copy(), water_level=None,
                      bar_height=BAR_HEIGHT)
 
+    def camera(self):
+        """The renderer's camera side-on to the bar: looking along its axis at the swing plane."""
+        from ..render.renderer import Camera
+        target = self.bar_centre.numpy() + np.array([0.0, 0.0, -0.2])
+        return Camera(eye=tuple(target + np.array([0.0, -4.5, 0.3])), target=tuple(target))
+
     def render_frame(self, env: int = 0, width: int = 320, height: int = 240, camera_mode: str = "side"):
-        """(H, W, 3) uint8 frame of env ``env``, the camera side-on to the bar (looking along its axis)."""
-        from ..render.renderer import Camera, Renderer
+        """(H, W, 3) uint8 frame of env ``env`` from ``camera()`` (``camera_mode`` is the pool's; unused)."""
+        from ..render.renderer import Renderer
         if self._renderer is None or (self._renderer.width, self._renderer.height) != (width, height):
             self._renderer = Renderer(width, height)
-        target = self.bar_centre.numpy() + np.array([0.0, 0.0, -0.2])
-        camera = Camera(eye=tuple(target + np.array([0.0, -4.5, 0.3])), target=tuple(target))
-        return self._renderer.render(self.scene(env), camera)
+        return self._renderer.render(self.scene(env), self.camera())
 
 
 def bar_observation_layout(num_joints: int, num_bodies: int) -> dict[str, slice]:
