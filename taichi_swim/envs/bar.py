@@ -18,10 +18,9 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from .. import runtime
 from ..kernels import pool
 from ..kernels.articulation import Grips, SimParams, reference_body_poses
-from ..kernels.state import Control, State
+from ..kernels.state import State
 from ..model.mjcf import MjcfModel, _quat_mat, load_mjcf
 from ..model.spec import mat_to_quat
 from .swim import SwimEnv, SwimVectorEnv
@@ -179,14 +178,7 @@ class BarVectorEnv(SwimVectorEnv):
                  precision: str | None = None, **overrides):
         config = replace(config or BarConfig(), **overrides)
         config.validate()
-        if precision is not None:
-            runtime.init(precision=precision)
-        runtime.ensure_init()
-        if not (isinstance(num_envs, (int, np.integer)) and num_envs >= 1):
-            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
-        if render_mode not in (None, "rgb_array"):
-            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        self.config, self.num_envs, self.render_mode = config, int(num_envs), render_mode
+        self._init_batch(num_envs, config, render_mode, precision)
         self.mjcf, grips = bar_model(config.arm_gear, config.mass_scale)
         spec = self.model_spec = self.mjcf.spec
         params = SimParams(dt=config.dt, position_control=False, floor=False)
@@ -213,22 +205,9 @@ class BarVectorEnv(SwimVectorEnv):
         self.max_step_reward = float(poses["max_step_reward"])
         self.obs_layout = bar_observation_layout(self.nj, len(self.body_names))
         self.obs_dim = max(s.stop for s in self.obs_layout.values())
-        self.state = State.reference(self.sim)
-        self._next = State.zeros(self.sim)
-        self._blank = State.zeros(self.sim)
-        self.control = Control.zeros(self.sim)
-        self.single_observation_space = gym.spaces.Box(-np.inf, np.inf, (self.obs_dim,), np.float32)
-        self.single_action_space = gym.spaces.Box(-1.0, 1.0, (self.nj,), np.float32)
-        self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, self.num_envs)
-        self.action_space = gym.vector.utils.batch_space(self.single_action_space, self.num_envs)
-        self.targets = np.zeros((self.num_envs, self.nj))
-        self.elapsed = np.zeros(self.num_envs, dtype=np.int64)
-        self.episode_return = np.zeros(self.num_envs)
+        self._init_state()
         self.episode_pose = np.zeros(self.num_envs, dtype=np.int64)   # start pose of each env's episode
         self._pose_option = None
-        self._rng = np.random.default_rng()
-        self._renderer = None
-        self._last_obs = None
 
     # ------------------------------------------------------------------ reset
     def reset(self, *, seed: int | None = None, options: dict | None = None):

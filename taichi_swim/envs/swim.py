@@ -205,14 +205,7 @@ class SwimVectorEnv(VectorEnv):
         config.validate()
         if config.mass_scale_range is not None:
             config = replace(config, mass_scale_range=tuple(float(x) for x in config.mass_scale_range))
-        if precision is not None:
-            runtime.init(precision=precision)
-        runtime.ensure_init()
-        if not (isinstance(num_envs, (int, np.integer)) and num_envs >= 1):
-            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
-        if render_mode not in (None, "rgb_array"):
-            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        self.config, self.num_envs, self.render_mode = config, int(num_envs), render_mode
+        self._init_batch(num_envs, config, render_mode, precision)
         spec = humanoid_spec(mass_scale=config.mass_scale)
         self.model_spec = spec
         params = SimParams(position_control=config.control_mode == "position",
@@ -232,6 +225,22 @@ class SwimVectorEnv(VectorEnv):
         self.episode_mass_scale = np.full(self.num_envs, config.mass_scale)   # weight scale of each env's episode
         self.obs_layout = observation_layout(self.nj, self.model.ng, self.position_mode)
         self.obs_dim = max(s.stop for s in self.obs_layout.values())
+        self._init_state()
+        self.weights = config.weights
+
+    def _init_batch(self, num_envs, config, render_mode, precision) -> None:
+        """Check the constructor's arguments, set up Taichi (``precision``) and keep them."""
+        if precision is not None:
+            runtime.init(precision=precision)
+        runtime.ensure_init()
+        if not (isinstance(num_envs, (int, np.integer)) and num_envs >= 1):
+            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.config, self.num_envs, self.render_mode = config, int(num_envs), render_mode
+
+    def _init_state(self) -> None:
+        """The batch's states, control, spaces and episode counters (after ``sim``, ``nj`` and ``obs_dim``)."""
         self.state = State.reference(self.sim)
         self._next = State.zeros(self.sim)
         self._blank = State.zeros(self.sim)     # what _finish_step reads in place of a blown-up env's state
@@ -240,7 +249,6 @@ class SwimVectorEnv(VectorEnv):
         self.single_action_space = gym.spaces.Box(-1.0, 1.0, (self.nj,), np.float32)
         self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, self.num_envs)
         self.action_space = gym.vector.utils.batch_space(self.single_action_space, self.num_envs)
-        self.weights = config.weights
         self.targets = np.zeros((self.num_envs, self.nj))
         self.elapsed = np.zeros(self.num_envs, dtype=np.int64)
         self.episode_return = np.zeros(self.num_envs)
