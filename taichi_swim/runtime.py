@@ -6,6 +6,7 @@ cache, so a second run of the same program does not recompile.
 """
 from __future__ import annotations
 
+import contextlib
 import os
 from dataclasses import dataclass
 
@@ -89,6 +90,21 @@ def init(arch: str = "cpu", precision: str = "float32", num_threads: int | None 
         raise ArchUnavailable(f"{problem}; use arch 'cpu'")
     _current, _backend = config, backend
     return config
+
+
+@contextlib.contextmanager
+def adjoint_compile():
+    """Kernels compiled inside skip Taichi's advanced IR optimisations (whole-kernel CSE and the iterated
+    simplification passes), which more than double some adjoint kernels' compile time for little run-time gain
+    (``kernels.dynamics.LIGHT_ADJOINTS``). Kernels compiled before are unaffected; Taichi's offline cache keys
+    each kernel by the settings it was compiled with."""
+    cfg = ti.lang.impl.current_cfg()
+    previous = cfg.advanced_optimization
+    cfg.advanced_optimization = False
+    try:
+        yield
+    finally:
+        cfg.advanced_optimization = previous
 
 
 def ensure_init(**kwargs) -> RuntimeConfig:

@@ -277,14 +277,17 @@ def test_vector_env_follows_gymnasium_vector_conventions_like_sync_vector_env():
     sync.close()
 
 
-@pytest.mark.parametrize("control_mode", ["position", "torque"])
-def test_step_and_diff_step_share_one_step_core(control_mode):
+@pytest.mark.parametrize("control_mode, differentiable", [("position", False), ("torque", False), ("torque", True)])
+def test_step_and_diff_step_share_one_step_core(control_mode, differentiable):
     """The fast ``step`` and the differentiable ``diff_step`` from the same seed on the same actions: the same
     observations, rewards, terminations, truncations and info, through time-outs (episodes of 4 steps) and a
-    blow-up (env 1 at step 5, reset and flagged by both)."""
-    fast, diff = (SwimVectorEnv(2, control_mode=control_mode, episode_length=4) for _ in range(2))
+    blow-up (env 1 at step 5, reset and flagged by both). An env built ``differentiable`` runs ``diff_step`` on
+    its one simulator."""
+    fast = SwimVectorEnv(2, control_mode=control_mode, episode_length=4)
+    diff = SwimVectorEnv(2, control_mode=control_mode, episode_length=4, differentiable=differentiable)
     obs, _ = fast.reset(seed=11)
     diff_obs = diff.diff_reset(seed=11)
+    assert (diff._diff_sim is diff.sim) == differentiable
     np.testing.assert_array_equal(obs, diff_obs.numpy())
     rng = np.random.default_rng(0)
     for t in range(9):

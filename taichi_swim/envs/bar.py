@@ -175,14 +175,15 @@ class BarVectorEnv(SwimVectorEnv):
                 "render_fps": 67}
 
     def __init__(self, num_envs: int = 1, config: BarConfig | None = None, render_mode: str | None = None,
-                 precision: str | None = None, **overrides):
+                 precision: str | None = None, differentiable: bool = False, **overrides):
         config = replace(config or BarConfig(), **overrides)
         config.validate()
         self._init_batch(num_envs, config, render_mode, precision)
         self.mjcf, grips = bar_model(config.arm_gear, config.mass_scale)
         spec = self.model_spec = self.mjcf.spec
         params = SimParams(dt=config.dt, position_control=False, floor=False)
-        self.sim = pool.acquire(spec, params, self.num_envs, config.control_skip + 1, None, owner=self, grips=grips)
+        self.sim = pool.acquire(spec, params, self.num_envs, config.control_skip + 1, None, owner=self, grips=grips,
+                                requires_grad=differentiable)
         self._lease = self.sim._lease
         self.model, self.water = self.sim.model, None
         self.nj = spec.num_dofs

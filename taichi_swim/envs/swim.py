@@ -195,12 +195,14 @@ class SwimVectorEnv(VectorEnv):
 
     ``state`` (a ``taichi_swim.kernels.state.State``) is the batch's current simulation state; ``step`` and
     ``diff_step`` advance it through the same ``_finish_step`` (observation, reward, termination, info).
+    ``differentiable=True`` builds the simulator with gradient fields, so that ``diff_step`` runs on it rather
+    than on a second simulator whose kernels would compile again (SHAC and the hybrid ask for it).
     """
 
     metadata = {"render_modes": ["rgb_array"], "autoreset_mode": AutoresetMode.SAME_STEP, "render_fps": 48}
 
     def __init__(self, num_envs: int = 1, config: SwimConfig | None = None, render_mode: str | None = None,
-                 precision: str | None = None, **overrides):
+                 precision: str | None = None, differentiable: bool = False, **overrides):
         config = replace(config or SwimConfig(), **overrides)
         config.validate()
         if config.mass_scale_range is not None:
@@ -214,7 +216,8 @@ class SwimVectorEnv(VectorEnv):
                             resolution=config.grid_resolution, damping=config.water_damping,
                             drag_coef=config.drag_coef, dt=params.dt, refresh_every=config.water_refresh,
                             **(ASSIGNMENT_WATER if config.water == "assignment" else {}))
-        self.sim = pool.acquire(spec, params, self.num_envs, config.control_skip + 1, water, owner=self)
+        self.sim = pool.acquire(spec, params, self.num_envs, config.control_skip + 1, water, owner=self,
+                                requires_grad=differentiable)
         self._lease = self.sim._lease
         self.model, self.water = self.sim.model, self.sim.water
         self.nj = spec.num_dofs
@@ -469,10 +472,13 @@ class SwimVectorEnv(VectorEnv):
         if getattr(self, "_stepper", None) is None:
             from ..kernels.autodiff import DiffStepper
             sim = self.sim
-            self._diff_sim = pool.acquire(self.model_spec, sim.model.params, self.num_envs, sim.T,
-                                          sim.water.config if sim.water is not None else None,
-                                          requires_grad=True, owner=self, grips=sim.model.grips)
-            self._diff_lease = self._diff_sim._lease
+            if sim.requires_grad:           # built ``differentiable``: its fast kernels are the same ones
+                self._diff_sim, self._diff_lease = sim, None
+            else:
+                self._diff_sim = pool.acquire(self.model_spec, sim.model.params, self.num_envs, sim.T,
+                                              sim.water.config if sim.water is not None else None,
+                                              requires_grad=True, owner=self, grips=sim.model.grips)
+                self._diff_lease = self._diff_sim._lease
             self._stepper = DiffStepper(self._diff_sim)
             self._dparams = (torch.tensor(1.0, dtype=self._stepper.dtype),
                              torch.as_tensor(self.max_torque, dtype=self._stepper.dtype), self._stepper.default_drag())
@@ -563,7 +569,7 @@ class SwimVectorEnv(VectorEnv):
     def close(self, **kwargs):
         self._renderer = None
         pool.release(self.sim, self._lease)
-        if getattr(self, "_stepper", None) is not None:
+        if getattr(self, "_stepper", None) is not None and self._diff_sim is not self.sim:
             pool.release(self._diff_sim, self._diff_lease)
             self._stepper = None
 

@@ -23,6 +23,7 @@ import numpy as np
 import taichi as ti
 import torch
 
+from .. import runtime
 from .dynamics import Simulator
 from .state import WATER_FIELDS, Control, State, check_finite, load
 
@@ -98,7 +99,7 @@ class DiffStepper:
         sim, T = self.sim, self.steps
         out = [self._get_slot(sim.q, T), self._get_slot(sim.qd, T)]
         out += [self._get_slot(f, T * self.water_substeps) for f in self.water_fields]
-        sim.k_kinematics(T)
+        sim.kinematics(T)       # the fast kernel: the same poses, one kernel less to compile
         return out + [torch.from_numpy(f.to_numpy()) for f in (sim.pw, sim.Rw, sim.v, sim.w)]
 
     def forward(self, state: State, control: Control, params) -> list[torch.Tensor]:
@@ -166,12 +167,13 @@ class DiffStepper:
         for f, k, g in zip(fields, slots, grads[:nstate]):
             if g is not None:
                 self._set_slot(f.grad, k, g)
-        sim.k_kinematics(T)
+        sim.kinematics(T)
         sim._zero_intermediate_grads()
         for f, g in zip((sim.pw, sim.Rw, sim.v, sim.w), grads[nstate:]):
             if g is not None:
                 f.grad.from_numpy(g.detach().cpu().numpy())
-        sim.k_kinematics.grad(T)
+        with runtime.adjoint_compile():
+            sim.k_kinematics.grad(T)
         for t in range(T - 1, -1, -1):
             sim.backward_step(t)
         out = [self._get_slot(f.grad, 0) for f in fields]

@@ -31,6 +31,10 @@ ABA_LEVELS_PER_LAUNCH = 3
 # Each tree level keeps its own loop (see ``k_kinematics``): serial or not, a loop's adjoint is wrong if it
 # reads what the same loop wrote.
 SERIAL_LEVEL_MAX_ENVS = 256
+# Adjoint kernels compiled without Taichi's advanced IR optimisations (``runtime.adjoint_compile``): these passes
+# take 47 of their 56 s of compile time (23 -> 5.6 s for k_kinematics) and the kernels run as fast, or 30 µs slower
+# per launch, without them (benchmarks/README.md, bench_compile.py). The other adjoints compile in about a second.
+LIGHT_ADJOINTS = frozenset({"k_kinematics", "k_aba_levels", "k_accelerations_integrate", "k_water"})
 
 
 @ti.func
@@ -944,7 +948,11 @@ class Simulator:
         self._fast_articulated_inertia(t)
         self._recompute_accelerations(t)
         for kernel, args in reversed(self.step_launches(t, adjoint=True)):
-            kernel.grad(*args)
+            if kernel.__name__ in LIGHT_ADJOINTS:
+                with runtime.adjoint_compile():
+                    kernel.grad(*args)
+            else:
+                kernel.grad(*args)
 
     @ti.kernel
     def _diagnostics(self, t: ti.i32):

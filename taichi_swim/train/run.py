@@ -161,13 +161,21 @@ def train(cfg: TrainConfig) -> dict:
         check_resumable(cfg, *resume[:2], sizes)
     seed_everything(run.seed)
     try:
-        env = make_env(run.env_name, num_envs or run.num_envs, run.env_kwargs, workers=run.env_workers)
+        env = make_env(run.env_name, num_envs or run.num_envs, training_env_kwargs(run), workers=run.env_workers)
     except UnknownEnvError as exc:
         raise ConfigError(str(exc)) from exc
     try:
         return _train(cfg, env, resume)
     finally:
         env.close()
+
+
+def training_env_kwargs(run) -> dict:
+    """The env kwargs of the training env: a taichi_swim env that SHAC differentiates (shac, hybrid) is built
+    ``differentiable``, its fast and differentiable steps on one simulator (one set of kernels to compile)."""
+    if run.algo in ("shac", "hybrid") and run.env_name.startswith("taichi_swim/"):
+        return {**run.env_kwargs, "differentiable": True}
+    return run.env_kwargs
 
 
 def check_save_dir(save_dir) -> None:
