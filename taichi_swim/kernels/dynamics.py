@@ -32,9 +32,10 @@ ABA_LEVELS_PER_LAUNCH = 3
 # reads what the same loop wrote.
 SERIAL_LEVEL_MAX_ENVS = 256
 # Adjoint kernels compiled without Taichi's advanced IR optimisations (``runtime.adjoint_compile``): these passes
-# take 47 of their 56 s of compile time (23 -> 5.6 s for k_kinematics) and the kernels run as fast, or 30 µs slower
-# per launch, without them (benchmarks/README.md, bench_compile.py). The other adjoints compile in about a second.
-LIGHT_ADJOINTS = frozenset({"k_kinematics", "k_aba_levels", "k_accelerations_integrate", "k_water"})
+# take most of their compile time (k_kinematics 23 -> 5.6 s, k_grips 46 -> 11 s on the development machine) and
+# the kernels run as fast, or up to 80 µs slower per launch, without them (benchmarks/bench_compile.py,
+# benchmarks/README.md). The other adjoints compile in about a second or two.
+LIGHT_ADJOINTS = frozenset({"k_kinematics", "k_aba_levels", "k_accelerations_integrate", "k_water", "k_grips"})
 
 
 @ti.func
