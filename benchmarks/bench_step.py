@@ -318,8 +318,9 @@ def report(ours: dict, mj_single, mj_batch: dict, envs, threads, args, load, pro
           "), s: " + "; ".join(f"{k}T " + ", ".join(f"N={n} {ours[k][n]['compile_s']:.1f}" for n in envs)
                                for k in threads))
 
-    print("\nwhere the time goes, us per call (a step = 3 kernel launches; set_control and copy_slot once per "
-          "control step; kernel/env = (step - 3 empty launches) / N)")
+    print("\nwhere the time goes, us per call of each stage run as a kernel of its own (``steps`` runs the three "
+          "fused, one launch for a control step's 10 steps; set_control and copy_slot once per control step; "
+          "kernel/env = (step - 3 empty launches) / N)")
     print(f"{'T':>2} {'N':>5} | {'empty':>7} {'kin+forces':>10} {'art.inert':>9} {'acc+integ':>9} {'step':>8} "
           f"{'kernel/env':>10} | {'set_ctrl':>8} {'copy':>6}")
     for k in threads:
@@ -342,15 +343,16 @@ def report(ours: dict, mj_single, mj_batch: dict, envs, threads, args, load, pro
     lo, hi, top = envs[0], envs[-1], threads[-1]
     small, large = ours[top][lo], ours[top][hi]
     small_step, large_step = sum(small["stage_us"]), sum(large["stage_us"])
-    fixed = 3 * small["empty_launch_us"] + (small["set_control_us"] + small["copy_slot_us"]) / SKIP
+    fixed = (small["empty_launch_us"] + small["set_control_us"] + small["copy_slot_us"]) / SKIP
     stage = int(np.argmax(large["stage_us"]))
     stage_name = ("kinematics+forces", "articulated inertia", "accelerations+integration")[stage]
     print("\nwhat limits our throughput:")
     print(f"  - fixed cost per step, independent of N: an empty kernel launch takes {small['empty_launch_us']:.0f} us "
-          f"(Taichi's Python-side launch path and waking the thread pool); 3 launches per step plus set_control "
-          f"and copy_slot per control step make ~{fixed:.0f} us, i.e. at most ~{1e6 / fixed:.0f} steps/s per batch. "
-          f"At N={lo} the step takes {small_step:.0f} us, {min(3 * small['empty_launch_us'] / small_step, 1):.0%} "
-          f"of it launch cost, and one env is one thread's serial work.")
+          f"(Taichi's Python-side launch path and waking the thread pool); one launch per control step plus "
+          f"set_control and copy_slot make ~{fixed:.0f} us per step, i.e. at most ~{1e6 / fixed:.0f} steps/s per "
+          f"batch. At N={lo} the three stages as kernels of their own take {small_step:.0f} us, "
+          f"{min(3 * small['empty_launch_us'] / small_step, 1):.0%} of it launch cost (which the fused launch "
+          f"saves), and one env is one thread's serial work.")
     print(f"  - per-env compute at N={hi} ({top}T): launches are {3 * large['empty_launch_us'] / large_step:.1%} "
           f"of the step; the work is {large['cpu_us']:.1f} CPU us per env-step against MuJoCo's "
           f"{mj_batch[threads[0]][hi][1]:.1f} (1-thread rollout); the largest stage is {stage_name} "

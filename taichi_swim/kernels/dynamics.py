@@ -630,8 +630,10 @@ class Simulator:
             self.q[t + 1, e, 6] = nz * inv
 
     # ------------------------------------------------------------------ fast path
-    # Three kernels per step, each over all envs with the bodies of one env looped serially in one thread
-    # (one fused kernel compiles super-linearly slower and gains little once launches are per step).
+    # One launch for all the steps of ``steps``: each env's steps one after the other in one thread, every stage
+    # reading and writing only its own env's entries. Per launch this saves ~50 µs times 3 launches per step,
+    # which at 64 envs was a third of a step (benchmarks/README.md, bench_step.py); it compiles in about twice
+    # the time of the three stage kernels, which the reverse pass's recompute and bench_step's breakdown use.
     @ti.func
     def _kinematics_contacts_env(self, t, e):
         """One env's body poses and velocities of slot t (root to leaves), then its floor and self-collision
@@ -654,31 +656,57 @@ class Simulator:
                 if self.bar_touch[e, i]:
                     self._bar_contact(e, i)
 
-    @ti.kernel
-    def _fast_kinematics_forces(self, t: ti.i32):
+    @ti.func
+    def _forces_env(self, t, e):
+        """Stage 1 of env e's step t: poses, velocities, contacts and (on refresh steps) the water's wrenches."""
         m = self.model
+        self._kinematics_contacts_env(t, e)
+        if ti.static(self.has_water):
+            if t % self.refresh_every == 0:
+                if ti.static(self.has_grid):
+                    self.water.clear_sources_env(t, e)
+                for g in range(m.ng):
+                    self._water_geom(t, e, g)
+
+    @ti.func
+    def _articulated_inertia_env(self, t, e):
+        """Stage 2: articulated inertias and bias forces (leaves to root) and the grip forces."""
+        m = self.model
+        for b in range(m.nb):
+            self._water_commit(t, e, b)
+            self._aba_init(t, e, b)
+        for i in range(m.nb - 1):
+            self._aba_body(e, m.nb - 1 - i)
+        if ti.static(m.num_grips):
+            self._grips_env(e)
+
+    @ti.func
+    def _advance_env(self, t, e):
+        """Stage 3: accelerations, slot t+1 of the state and the water's step."""
+        self._accelerations_integrate_env(t, e)
+        if ti.static(self.has_grid):
+            self.water.step_env(t, e, self.model.params.dt)
+
+    @ti.kernel
+    def _fast_steps_fused(self, t0: ti.i32, count: ti.i32):
         ti.loop_config(serialize=self.serial)
         for e in range(self.N):
-            self._kinematics_contacts_env(t, e)
-            if ti.static(self.has_water):
-                if t % self.refresh_every == 0:
-                    if ti.static(self.has_grid):
-                        self.water.clear_sources_env(t, e)
-                    for g in range(m.ng):
-                        self._water_geom(t, e, g)
+            for t in range(t0, t0 + count):
+                self._forces_env(t, e)
+                self._articulated_inertia_env(t, e)
+                self._advance_env(t, e)
+
+    @ti.kernel
+    def _fast_kinematics_forces(self, t: ti.i32):
+        ti.loop_config(serialize=self.serial)
+        for e in range(self.N):
+            self._forces_env(t, e)
 
     @ti.kernel
     def _fast_articulated_inertia(self, t: ti.i32):
-        m = self.model
         ti.loop_config(serialize=self.serial)
         for e in range(self.N):
-            for b in range(m.nb):
-                self._water_commit(t, e, b)
-                self._aba_init(t, e, b)
-            for i in range(m.nb - 1):
-                self._aba_body(e, m.nb - 1 - i)
-            if ti.static(m.num_grips):
-                self._grips_env(e)
+            self._articulated_inertia_env(t, e)
 
     @ti.func
     def _grips_env(self, e):
@@ -704,12 +732,9 @@ class Simulator:
 
     @ti.kernel
     def _fast_accelerations_integrate(self, t: ti.i32):
-        m = self.model
         ti.loop_config(serialize=self.serial)
         for e in range(self.N):
-            self._accelerations_integrate_env(t, e)
-            if ti.static(self.has_grid):
-                self.water.step_env(t, e, m.params.dt)
+            self._advance_env(t, e)
 
     @ti.kernel
     def _recompute_kinematics_forces(self, t: ti.i32):
@@ -755,17 +780,12 @@ class Simulator:
         """Body poses and velocities of slot t into ``pw``, ``Rw``, ``w``, ``v`` (one launch)."""
         self._fast_kinematics(t)
 
-    def _fast_steps(self, t0: int, steps: int) -> None:
-        for t in range(t0, t0 + steps):
-            self._fast_kinematics_forces(t)
-            self._fast_articulated_inertia(t)
-            self._fast_accelerations_integrate(t)
-
     def steps(self, t0: int, count: int) -> None:
-        """Advance all envs ``count`` steps from slot t0 (fast path, 3 launches per step; not differentiable)."""
+        """Advance all envs ``count`` steps from slot t0 (fast path, one launch; not differentiable)."""
         if t0 < 0 or t0 + count >= self.T + (0 if count else 1):
             raise ValueError(f"steps {t0}..{t0 + count} exceed the {self.T} time slots")
-        self._fast_steps(t0, count)
+        if count:
+            self._fast_steps_fused(t0, count)
 
     # ------------------------------------------------------------------ differentiable path kernels
     @ti.kernel
