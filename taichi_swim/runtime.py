@@ -93,18 +93,26 @@ def init(arch: str = "cpu", precision: str = "float32", num_threads: int | None 
 
 
 @contextlib.contextmanager
-def adjoint_compile():
-    """Kernels compiled inside skip Taichi's advanced IR optimisations (whole-kernel CSE and the iterated
-    simplification passes), which more than double some adjoint kernels' compile time for little run-time gain
-    (``kernels.dynamics.LIGHT_ADJOINTS``). Kernels compiled before are unaffected; Taichi's offline cache keys
-    each kernel by the settings it was compiled with."""
+def compile_settings(**settings):
+    """Taichi compile settings (``ti.init`` keywords, e.g. ``advanced_optimization=False``) for the kernels
+    compiled inside; launches of kernels compiled before are unaffected. Taichi's offline cache keys each kernel
+    by the settings it was compiled with."""
     cfg = ti.lang.impl.current_cfg()
-    previous = cfg.advanced_optimization
-    cfg.advanced_optimization = False
+    previous = {name: getattr(cfg, name) for name in settings}
+    for name, value in settings.items():
+        setattr(cfg, name, value)
     try:
         yield
     finally:
-        cfg.advanced_optimization = previous
+        for name, value in previous.items():
+            setattr(cfg, name, value)
+
+
+def adjoint_compile():
+    """``compile_settings`` without Taichi's advanced IR optimisations (whole-kernel CSE and the iterated
+    simplification passes), which more than double some adjoint kernels' compile time for little run-time gain
+    (``kernels.dynamics.LIGHT_ADJOINTS``)."""
+    return compile_settings(advanced_optimization=False)
 
 
 def ensure_init(**kwargs) -> RuntimeConfig:

@@ -1,6 +1,9 @@
 """The high bar (taichi_swim/HumanoidBar-v0): the MJCF loader against MuJoCo, the grips (loop closures) against
 analytic physics and MuJoCo's connect equalities, the env's contract, and gradients through the constraint."""
 import dataclasses
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -128,6 +131,49 @@ def test_grips_hold_through_60_s_of_random_maximum_torques(release):
         worst = max(worst, grip_errors(mj, sim).max())
     assert np.isfinite(sim.get_q(0)).all() and np.isfinite(sim.get_qd(0)).all()
     assert worst < 2e-3, f"a hand left its grip by {worst * 1000:.2f} mm"
+
+
+def fused_and_staged(mj, sim, control_steps: int) -> list[np.ndarray]:
+    """Joint positions after ``control_steps`` of random maximum torques from the 8 start poses, stepped by
+    ``steps`` (one launch, each env's steps in one thread) and by the three stage kernels launched step by step."""
+    rng = np.random.default_rng(2)
+    taus = rng.choice([-1.0, 1.0], (control_steps, NUM_ENVS, sim.model.nj)) * mj.spec.joint_max_torque[1:]
+    q = []
+    for fused in (True, False):
+        sim.set_state(0, load_poses()["q"], np.zeros((NUM_ENVS, sim.model.nv)))
+        for tau in taus:
+            sim.set_control(tau=tau)
+            if fused:
+                sim.steps(0, 10)
+            else:
+                for t in range(10):
+                    sim._fast_kinematics_forces(t)
+                    sim._fast_articulated_inertia(t)
+                    sim._fast_accelerations_integrate(t)
+            sim.copy_slot(10, 0)
+        q.append(sim.get_q(0))
+    return q
+
+
+def test_steps_in_one_launch_match_the_stage_kernels(release):
+    """The fused fast path and the stage kernels agree: 20 control steps in float64 here, and 4 in float32 with one
+    Taichi thread (serial env loops, as in the env workers) in a process of its own, where Taichi's caching of
+    loop-invariant loads miscompiled the fused kernel's grips into NaN. Later the float32 runs part by rounding
+    amplified at contact and limit switches."""
+    mj, _, sim = build_sim()
+    release(sim)
+    fused, staged = fused_and_staged(mj, sim, 20)
+    assert np.isfinite(fused).all() and np.isfinite(staged).all()
+    np.testing.assert_allclose(fused, staged, atol=1e-6)
+    code = ("import sys; sys.path.insert(0, sys.argv[1]); import numpy as np, taichi_swim; "
+            "taichi_swim.init(precision='float32', num_threads=1); import test_bar; mj, _, sim = test_bar.build_sim(); "
+            "a, b = test_bar.fused_and_staged(mj, sim, 4); print('DIFF', float(np.abs(a - b).max()))")
+    out = subprocess.run([sys.executable, "-c", code, os.path.dirname(__file__)], capture_output=True, text=True,
+                         timeout=600)
+    line = [x for x in out.stdout.splitlines() if x.startswith("DIFF")]
+    assert out.returncode == 0 and line, out.stderr[-2000:]
+    diff = float(line[0].split()[1])
+    assert diff < 1e-4, f"float32: the fused steps differ from the stage kernels by {diff} rad"
 
 
 def passive_energy(sim, spec):

@@ -785,7 +785,10 @@ class Simulator:
         if t0 < 0 or t0 + count >= self.T + (0 if count else 1):
             raise ValueError(f"steps {t0}..{t0 + count} exceed the {self.T} time slots")
         if count:
-            self._fast_steps_fused(t0, count)
+            # Taichi's caching of loop-invariant field loads miscompiles this kernel's step loop for the grips
+            # (the hands left the bar within seconds); without it the kernel matches the stage kernels.
+            with runtime.compile_settings(cache_loop_invariant_global_vars=False):
+                self._fast_steps_fused(t0, count)
 
     # ------------------------------------------------------------------ differentiable path kernels
     @ti.kernel
