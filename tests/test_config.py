@@ -77,7 +77,7 @@ def test_resume_restores_every_sections_settings_and_flags_override_them(tmp_pat
     """The checkpoint stores each section; a resumed run gets all of them back, a flag on resume overrides one."""
     first = parse_args(["--algo", algo, "--save-dir", str(tmp_path), "--ppo.no-stagger-episodes",
                         "--shac.horizon", "8", "--hybrid.pretrain-steps", "1024"])
-    default_steps = {"ppo": 2_500_000, "shac": 1_000_000, "hybrid": 1_200_000}[algo]
+    default_steps = {"ppo": 2_500_000, "shac": 1_000_000, "hybrid": 1_800_000}[algo]
     assert first.run.num_env_steps == first.ppo.num_env_steps == first.shac.num_env_steps == default_steps
     assert _sections(TrainConfig.from_saved(first.sections())) == _sections(first)
     save_checkpoint(CheckpointManager(tmp_path).latest, make_payload(_Trainer(), first.sections()))

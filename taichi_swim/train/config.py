@@ -51,9 +51,9 @@ TORQUE_CONTROL_BY_DEFAULT = {DEFAULT_ENV, "taichi_swim/HumanoidSwimForward-v0"}
 # run-wide settings that the trainers read from their own config: TrainConfig.resolved copies them there
 RUN_WIDE = ("num_envs", "num_env_steps", "seed", "use_linear_lr_decay", "hidden_sizes", "activation")
 # env steps of a run when --num-env-steps is unset
-# The hybrid's 1.2M env steps: the main job, compile included, within 15 min on a machine half as fast as the
+# The hybrid's 1.8M env steps: the main job, compile included, within 15 min on a machine half as fast as the
 # development machine, and past 90 % head-up (benchmarks/bench_main_job.py).
-DEFAULT_ENV_STEPS = {"ppo": PPOConfig.num_env_steps, "hybrid": 1_200_000,
+DEFAULT_ENV_STEPS = {"ppo": PPOConfig.num_env_steps, "hybrid": 1_800_000,
                      "shac": SHACConfig.num_env_steps, "ddpg": DDPGConfig.num_env_steps,
                      "a2c": A2CConfig.num_env_steps}
 # --preset NAME: settings per algorithm ("*": every algorithm), {section: {key: value}}, applied under file and flags
@@ -90,7 +90,7 @@ class RunConfig:
     num_envs: Annotated[int, _alias("--num-processes")] = 64
     """number of parallel envs (of the hybrid's ppo phase; its shac phase: --hybrid.pretrain-num-envs)"""
     num_env_steps: int | None = None
-    """env steps of the whole run, all envs together (unset: 1200000 for hybrid, 2500000 for ppo and a2c, 1000000
+    """env steps of the whole run, all envs together (unset: 1800000 for hybrid, 2500000 for ppo and a2c, 1000000
     for shac and ddpg)"""
     seed: int = 1
     """seed of torch and of the env resets (the final evaluation resets with seed + 10000)"""
