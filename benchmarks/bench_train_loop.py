@@ -101,8 +101,7 @@ def main() -> None:
     for t in trainers:
         rounds = ", ".join(f"{r:.0f}" for r in t.rates)
         wait = (f"; the parent waits for the workers {100 * statistics.median(t.waits):.0f} % of the time"
-                if t.trainer.__class__.__name__ == "PPO" and hasattr(t.trainer, "rollouts") and
-                t.trainer.rollouts is not None else "")
+                if getattr(t.trainer, "rollouts", None) is not None else "")
         print(f"{t.name:28s} {statistics.median(t.rates):12.0f}  ({rounds}){wait}")
     ours = statistics.median(trainers[0].rates)
     mujoco = max(statistics.median(t.rates) for t in trainers[2:])

@@ -95,8 +95,8 @@ def init(arch: str = "cpu", precision: str = "float32", num_threads: int | None 
 @contextlib.contextmanager
 def compile_settings(**settings):
     """Taichi compile settings (``ti.init`` keywords, e.g. ``advanced_optimization=False``) for the kernels
-    compiled inside; launches of kernels compiled before are unaffected. Taichi's offline cache keys each kernel
-    by the settings it was compiled with."""
+    compiled inside; launches of kernels compiled before are unaffected. Taichi's offline cache does not key on
+    every setting (not on ``cache_loop_invariant_global_vars``): a kernel it holds loads as it was compiled."""
     cfg = ti.lang.impl.current_cfg()
     previous = {name: getattr(cfg, name) for name in settings}
     for name, value in settings.items():

@@ -569,8 +569,9 @@ class SwimVectorEnv(VectorEnv):
     def close(self, **kwargs):
         self._renderer = None
         pool.release(self.sim, self._lease)
-        if getattr(self, "_stepper", None) is not None and self._diff_sim is not self.sim:
-            pool.release(self._diff_sim, self._diff_lease)
+        if getattr(self, "_stepper", None) is not None:
+            if self._diff_sim is not self.sim:
+                pool.release(self._diff_sim, self._diff_lease)
             self._stepper = None
 
 

@@ -23,7 +23,6 @@ import numpy as np
 import taichi as ti
 import torch
 
-from .. import runtime
 from .dynamics import Simulator
 from .state import WATER_FIELDS, Control, State, check_finite, load
 
@@ -172,8 +171,7 @@ class DiffStepper:
         for f, g in zip((sim.pw, sim.Rw, sim.v, sim.w), grads[nstate:]):
             if g is not None:
                 f.grad.from_numpy(g.detach().cpu().numpy())
-        with runtime.adjoint_compile():
-            sim.k_kinematics.grad(T)
+        sim.adjoint(sim.k_kinematics, T)
         for t in range(T - 1, -1, -1):
             sim.backward_step(t)
         out = [self._get_slot(f.grad, 0) for f in fields]

@@ -972,11 +972,16 @@ class Simulator:
         self._fast_articulated_inertia(t)
         self._recompute_accelerations(t)
         for kernel, args in reversed(self.step_launches(t, adjoint=True)):
-            if kernel.__name__ in LIGHT_ADJOINTS:
-                with runtime.adjoint_compile():
-                    kernel.grad(*args)
-            else:
+            self.adjoint(kernel, *args)
+
+    @staticmethod
+    def adjoint(kernel, *args) -> None:
+        """``kernel.grad(*args)``, compiled without the advanced IR passes for the ``LIGHT_ADJOINTS``."""
+        if kernel.__name__ in LIGHT_ADJOINTS:
+            with runtime.adjoint_compile():
                 kernel.grad(*args)
+        else:
+            kernel.grad(*args)
 
     @ti.kernel
     def _diagnostics(self, t: ti.i32):
