@@ -111,7 +111,6 @@ class Simulator:
         self.refresh_every = 1 if water is None else int(water.refresh_every)
         self.has_water = water is not None
         self.has_grid = water is not None and bool(water.has_grid)
-        self.water_scratch = self.has_grid and water.S == 1     # steps() steps the water in one scratch slot
         self.reset_all()
 
     # ------------------------------------------------------------------ per-body stages (funcs)
@@ -635,8 +634,6 @@ class Simulator:
     # reading and writing only its own env's entries. Per launch this saves ~50 µs times 3 launches per step,
     # which at 64 envs was a third of a step (benchmarks/README.md, bench_step.py); it compiles in about twice
     # the time of the three stage kernels, which the reverse pass's recompute and bench_step's breakdown use.
-    # The water grid keeps its state only in the slots read later (t0, t0 + count, the refresh steps) and steps
-    # in one scratch slot in between, without writing the held sources: a third of the memory traffic.
     @ti.func
     def _kinematics_contacts_env(self, t, e):
         """One env's body poses and velocities of slot t (root to leaves), then its floor and self-collision
@@ -690,31 +687,14 @@ class Simulator:
         if ti.static(self.has_grid):
             self.water.step_env(t, e, self.model.params.dt)
 
-    @ti.func
-    def _water_slot(self, t, t0, t1, scratch):
-        """The water grid's state slot of step t in a fused call from slot t0 to t1: t itself for t0, t1 and the
-        refresh steps (whose surface the differentiable path's reverse pass reads), else the scratch slot, which
-        stays in cache (scratch < 0: t itself). A water step may go from a slot into itself: each entry's update
-        reads only its own old value and values the step does not write (old heights for the velocities, new
-        velocities for the heights)."""
-        k = t
-        if scratch >= 0 and t != t0 and t != t1 and t % self.refresh_every != 0:
-            k = scratch
-        return k
-
     @ti.kernel
-    def _fast_steps_fused(self, t0: ti.i32, count: ti.i32, scratch: ti.i32):
+    def _fast_steps_fused(self, t0: ti.i32, count: ti.i32):
         ti.loop_config(serialize=self.serial)
         for e in range(self.N):
             for t in range(t0, t0 + count):
                 self._forces_env(t, e)
                 self._articulated_inertia_env(t, e)
-                if ti.static(self.water_scratch):
-                    self._accelerations_integrate_env(t, e)
-                    self.water.step_env_between(t, e, self.model.params.dt, self._water_slot(t, t0, t0 + count, scratch),
-                                                self._water_slot(t + 1, t0, t0 + count, scratch))
-                else:
-                    self._advance_env(t, e)
+                self._advance_env(t, e)
 
     @ti.kernel
     def _fast_kinematics_forces(self, t: ti.i32):
@@ -808,12 +788,7 @@ class Simulator:
             # Taichi's caching of loop-invariant field loads miscompiles this kernel's step loop for the grips
             # (the hands left the bar within seconds); without it the kernel matches the stage kernels.
             with runtime.compile_settings(cache_loop_invariant_global_vars=False):
-                self._fast_steps_fused(t0, count, self._water_scratch_slot(t0, count))
-
-    def _water_scratch_slot(self, t0: int, count: int) -> int:
-        """The slot between t0 and t0 + count that ``steps`` steps the water in: the first that is no refresh
-        step (-1: none)."""
-        return next((t for t in range(t0 + 1, t0 + count) if t % self.refresh_every != 0), -1)
+                self._fast_steps_fused(t0, count)
 
     # ------------------------------------------------------------------ differentiable path kernels
     @ti.kernel

@@ -193,41 +193,31 @@ class WaterGrid:
         return gam, 0.5 * (1.0 + gam) * dts * self.config.gravity * self.inv_dx, self.config.depth * dts * self.inv_dx
 
     @ti.func
-    def _u_row(self, k, kw, t, e, i, dt, sources: ti.template()):
-        """Interior x faces (i, 0..R-1), 1 <= i < R: slot k into slot kw, with the impulses of source slot t
-        (``sources`` False: none, the held sources of a non-refresh step)."""
+    def _u_row(self, k, t, e, i, dt):
+        """Interior x faces (i, 0..R-1), 1 <= i < R."""
         gam, kick, _ = self._coefs(dt)
         for j in range(self.R):
-            du = gam * self.u[k, e, i, j] - kick * (self.eta[k, e, i, j] - self.eta[k, e, i - 1, j])
-            if ti.static(sources):
-                du += self.imp_scale * self.imp_u[t, e, i, j]
-            self.u[kw, e, i, j] = du
+            self.u[k + 1, e, i, j] = (gam * self.u[k, e, i, j] - kick * (self.eta[k, e, i, j] - self.eta[k, e, i - 1, j])
+                                      + self.imp_scale * self.imp_u[t, e, i, j])
 
     @ti.func
-    def _v_row(self, k, kw, t, e, i, dt, sources: ti.template()):
-        """Interior y faces (i, 1..R-1), 0 <= i < R (as ``_u_row``)."""
+    def _v_row(self, k, t, e, i, dt):
+        """Interior y faces (i, 1..R-1), 0 <= i < R."""
         gam, kick, _ = self._coefs(dt)
         for j in range(1, self.R):
-            dv = gam * self.v[k, e, i, j] - kick * (self.eta[k, e, i, j] - self.eta[k, e, i, j - 1])
-            if ti.static(sources):
-                dv += self.imp_scale * self.imp_v[t, e, i, j]
-            self.v[kw, e, i, j] = dv
+            self.v[k + 1, e, i, j] = (gam * self.v[k, e, i, j] - kick * (self.eta[k, e, i, j] - self.eta[k, e, i, j - 1])
+                                      + self.imp_scale * self.imp_v[t, e, i, j])
 
     @ti.func
-    def _cell_row(self, k, kw, t, e, i, dt, sources: ti.template()):
-        """Cells (i, 0..R-1): slot k and the new velocities of slot kw into slot kw, with the displacement of source
-        slot t (``sources`` False: the displacement held, disp_in carried over)."""
+    def _cell_row(self, k, t, e, i, dt):
+        """Cells (i, 0..R-1)."""
         _, _, flux = self._coefs(dt)
         for j in range(self.R):
-            div = ((self.u[kw, e, i + 1, j] - self.u[kw, e, i, j])
-                   + (self.v[kw, e, i, j + 1] - self.v[kw, e, i, j]))
-            if ti.static(sources):
-                src = self.disp[t, e, i, j]
-                self.eta[kw, e, i, j] = self.eta[k, e, i, j] - flux * div + (src - self.disp_in[k, e, i, j])
-                self.disp_in[kw, e, i, j] = src
-            else:
-                self.eta[kw, e, i, j] = self.eta[k, e, i, j] - flux * div
-                self.disp_in[kw, e, i, j] = self.disp_in[k, e, i, j]
+            div = ((self.u[k + 1, e, i + 1, j] - self.u[k + 1, e, i, j])
+                   + (self.v[k + 1, e, i, j + 1] - self.v[k + 1, e, i, j]))
+            src = self.disp[t, e, i, j]
+            self.eta[k + 1, e, i, j] = self.eta[k, e, i, j] - flux * div + (src - self.disp_in[k, e, i, j])
+            self.disp_in[k + 1, e, i, j] = src
 
     @ti.func
     def _velocity_adjoint_row(self, k, t, e, i, dt):
@@ -264,8 +254,8 @@ class WaterGrid:
     def _velocity(self, k: ti.i32, dt: float):
         for e, i in ti.ndrange(self.E, self.R):
             if i > 0:
-                self._u_row(k, k + 1, k // self.S, e, i, dt, True)
-            self._v_row(k, k + 1, k // self.S, e, i, dt, True)
+                self._u_row(k, k // self.S, e, i, dt)
+            self._v_row(k, k // self.S, e, i, dt)
 
     @ti.kernel
     def _velocity_adjoint(self, k: ti.i32, dt: float):
@@ -275,7 +265,7 @@ class WaterGrid:
     @ti.kernel
     def _height(self, k: ti.i32, dt: float):
         for e, i in ti.ndrange(self.E, self.R):
-            self._cell_row(k, k + 1, k // self.S, e, i, dt, True)
+            self._cell_row(k, k // self.S, e, i, dt)
 
     @ti.kernel
     def _height_adjoint(self, k: ti.i32, dt: float):
@@ -364,26 +354,12 @@ class WaterGrid:
             self.hold_sources_env(t, e)
         for s in range(self.S):
             k = t * self.S + s
-            self._substep_env(k, k + 1, t, e, dt, True)
-
-    @ti.func
-    def _substep_env(self, k, kw, t, e, dt, sources: ti.template()):
-        for i in range(self.R):
-            if i > 0:
-                self._u_row(k, kw, t, e, i, dt, sources)
-            self._v_row(k, kw, t, e, i, dt, sources)
-        for i in range(self.R):
-            self._cell_row(k, kw, t, e, i, dt, sources)
-
-    @ti.func
-    def step_env_between(self, t, e, dt, k, kw):
-        """Fast path, one substep (``substeps`` 1): step t of env e from state slot k into state slot kw, in the
-        calling thread. A refresh step reads the sources of slot t; any other step holds them without writing
-        them (the same arithmetic as ``step_env``: the held displacement cancels, the impulse is zero)."""
-        if t % self.refresh_every == 0:
-            self._substep_env(k, kw, t, e, dt, True)
-        else:
-            self._substep_env(k, kw, t, e, dt, False)
+            for i in range(self.R):
+                if i > 0:
+                    self._u_row(k, t, e, i, dt)
+                self._v_row(k, t, e, i, dt)
+            for i in range(self.R):
+                self._cell_row(k, t, e, i, dt)
 
     @ti.kernel
     def step_all_fast(self, t: ti.i32, dt: float):
