@@ -131,3 +131,43 @@ def test_sixty_seconds_of_random_max_torque_swimming_stays_finite():
     assert np.all(np.isfinite(env.state.water_eta.numpy()))
     assert blown == 0
     env.close()
+
+
+def water_state(sim, t):
+    w = sim.water
+    return [w.eta_numpy(t), *w.velocity_numpy(t), w.disp_in.to_numpy()[t]]
+
+
+def test_fused_steps_match_the_stage_kernels_in_grid_water():
+    """``steps`` (one launch, each env's steps in one thread) against the stage kernels launched step by step,
+    float64: the bodies, the final water state, and the water of the refresh step in between (which the
+    differentiable path's reverse pass reads) agree to round-off, over 12 control steps of random torques on a
+    splashing chain."""
+    spec = chain_spec([(3.0, 0.4, 0.15), (2.0, 0.3, 0.12)], floating=True, root_box=(8.0, (0.4, 0.3, 0.2)),
+                      root_pos=(0, 0, 2.1))
+    water = WaterConfig(mode="grid", resolution=16, dt=PARAMS.dt, refresh_every=5)
+    sim = pool.acquire(spec, PARAMS, 3, 11, water)
+    try:
+        rng = np.random.default_rng(3)
+        taus = rng.uniform(-30.0, 30.0, (12, sim.N, sim.model.nj))
+        results = []
+        for fused in (True, False):
+            place(sim, 2.15, tilt=0.3, vz=-1.0)
+            for tau in taus:
+                sim.set_control(tau=tau)
+                if fused:
+                    sim.steps(0, 10)
+                else:
+                    for t in range(10):
+                        sim._fast_kinematics_forces(t)
+                        sim._fast_articulated_inertia(t)
+                        sim._fast_accelerations_integrate(t)
+                refresh = water_state(sim, 5)
+                sim.copy_slot(10, 0)
+                sim.water.copy_last_to_first()
+            results.append([sim.get_q(0), sim.get_qd(0), *water_state(sim, 0), *refresh])
+        assert np.abs(results[1][2]).max() > 1e-4          # the chain made waves
+        for a, b in zip(*results):
+            np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
+    finally:
+        pool.release(sim)
