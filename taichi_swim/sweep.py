@@ -80,8 +80,8 @@ class SweepConfig:
     search_seed: int = 0
     """seed of the random draws (the same seed draws the same trials again, so a resumed sweep finds them)"""
     cpus_per_trial: int = 1
-    """CPU cores of one trial: its Ray Tune resources, and the train run's --env-workers (taichi_swim envs) and
-    --threads"""
+    """CPU cores of one trial: its Ray Tune resources, and the train run's --env-workers (taichi_swim envs) or
+    --threads (other envs)"""
     address: str | None = None
     """Ray cluster to run on ('auto', or host:port of the head from `ray start --head`); unset: a Ray instance on
     this machine"""
@@ -316,6 +316,14 @@ def failure_line(text: str) -> str:
     return lines[-1] if lines else "(no output)"
 
 
+def own_flags(args: list[str], cpus: int, run_dir) -> list[str]:
+    """The flags the sweep adds to a trial's train command: its CPU share (a taichi_swim env: ``--env-workers``,
+    one process per core, the parent keeping train's thread defaults: a second torch thread beside the workers
+    slows PPO's loop; any other env: ``--threads``), no progress bar, its run directory."""
+    share = ["--env-workers", str(cpus)] if env_name_of(args).startswith("taichi_swim/") else ["--threads", str(cpus)]
+    return [*share, "--no-progress", "--save-dir", str(run_dir)]
+
+
 def run_trial(config: dict, settings: dict) -> None:
     """Ray Tune trainable: one train run for the parameters ``config`` (or the result of its earlier finished run).
 
@@ -331,10 +339,7 @@ def run_trial(config: dict, settings: dict) -> None:
         tune.report(dict(read_record(run_dir)["result"], skipped=True))
         return
     args = list(settings["train_args"]) + param_args(params, settings["flags"])
-    cpus = settings["cpus_per_trial"]
-    own = ["--threads", str(cpus), "--no-progress", "--save-dir", str(run_dir)]
-    if env_name_of(args).startswith("taichi_swim/"):
-        own[:0] = ["--env-workers", str(cpus)]
+    own = own_flags(args, settings["cpus_per_trial"], run_dir)
     resumed = (run_dir / "latest.pt").is_file()
     command = [sys.executable, "-m", "taichi_swim.train", *args, *own, *(["--resume"] if resumed else [])]
     record = dict(params=params, command=command, status="running", resumed=resumed, started=time.time())

@@ -179,3 +179,13 @@ def test_a_resumed_sweep_skips_finished_trials_and_continues_an_interrupted_one(
     assert f"resumed from {cut / 'latest.pt'} at step 256" in (cut / "console_output.log").read_text()
     assert (cut / "final.pt").is_file()
     assert _steps(cut) == [128, 256, 384, 512]
+
+
+def test_a_trial_of_a_taichi_swim_env_gets_env_workers_and_keeps_the_parents_thread_defaults(tmp_path):
+    """The CPU share goes to the env workers (one process per core); a --threads beside them would also give the
+    parent's torch that many threads, competing with the workers. Other envs run in-process: --threads."""
+    from taichi_swim.sweep import own_flags
+    ours = own_flags(["--env-name", "taichi_swim/HumanoidBar-v0"], 2, tmp_path)
+    assert ours == ["--env-workers", "2", "--no-progress", "--save-dir", str(tmp_path)]
+    assert own_flags([], 2, tmp_path)[:2] == ["--env-workers", "2"]          # the default env is ours
+    assert own_flags(["--env-name=Pendulum-v1"], 3, tmp_path)[:2] == ["--threads", "3"]
