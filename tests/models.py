@@ -1,4 +1,4 @@
-"""Small hand-built models (ModelSpec) for physics tests."""
+"""Small hand-built models (ModelSpec) for physics tests, and a control step by either fast path."""
 import numpy as np
 
 from taichi_swim.model.spec import GEOM_BOX, REVOLUTE, ROOT_FIXED, ROOT_FREE, ModelSpec
@@ -48,3 +48,15 @@ def chain_spec(links, floating=False, axis=(0, 1, 0), root_pos=(0, 0, 0), root_b
         geom_pos=np.array(geom_pos).reshape(-1, 3), geom_rot=np.tile(np.eye(3), (ng, 1, 1)),
         geom_half=np.array(geom_half).reshape(-1, 3), geom_volume=np.array(geom_vol),
         root_pos=np.asarray(root_pos, float), root_rot=np.eye(3))
+
+
+def control_step(sim, fused: bool, steps: int = 10) -> None:
+    """``steps`` simulation steps from slot 0: by ``sim.steps`` (one launch, each env's steps in one thread) or by
+    the three stage kernels launched step by step."""
+    if fused:
+        sim.steps(0, steps)
+        return
+    for t in range(steps):
+        sim._fast_kinematics_forces(t)
+        sim._fast_articulated_inertia(t)
+        sim._fast_accelerations_integrate(t)

@@ -8,9 +8,17 @@ import sys
 import numpy as np
 import pytest
 import torch
-
 from gradcheck import check_directional
-from taichi_swim.envs.bar import BAR_HEIGHT, MODEL_FILE, BarConfig, bar_model, forward, load_poses
+from models import control_step
+
+from taichi_swim.envs.bar import (
+    BAR_HEIGHT,
+    MODEL_FILE,
+    BarConfig,
+    bar_model,
+    forward,
+    load_poses,
+)
 from taichi_swim.model.mjcf import MjcfError, _quat_mat, load_mjcf
 
 mujoco = pytest.importorskip("mujoco")
@@ -143,13 +151,7 @@ def fused_and_staged(mj, sim, control_steps: int) -> list[np.ndarray]:
         sim.set_state(0, load_poses()["q"], np.zeros((NUM_ENVS, sim.model.nv)))
         for tau in taus:
             sim.set_control(tau=tau)
-            if fused:
-                sim.steps(0, 10)
-            else:
-                for t in range(10):
-                    sim._fast_kinematics_forces(t)
-                    sim._fast_articulated_inertia(t)
-                    sim._fast_accelerations_integrate(t)
+            control_step(sim, fused)
             sim.copy_slot(10, 0)
         q.append(sim.get_q(0))
     return q

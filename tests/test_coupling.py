@@ -2,14 +2,12 @@
 import numpy as np
 import pytest
 import torch
+from models import chain_spec, control_step
 
 from taichi_swim.envs.swim import bilinear
-
 from taichi_swim.kernels import pool
 from taichi_swim.kernels.articulation import SimParams
 from taichi_swim.kernels.water import WaterConfig
-
-from models import chain_spec
 
 RHO_W, G = 1010.0, 9.81
 BOX = (0.4, 0.4, 0.2)
@@ -155,13 +153,7 @@ def test_fused_steps_match_the_stage_kernels_in_grid_water():
             place(sim, 2.15, tilt=0.3, vz=-1.0)
             for tau in taus:
                 sim.set_control(tau=tau)
-                if fused:
-                    sim.steps(0, 10)
-                else:
-                    for t in range(10):
-                        sim._fast_kinematics_forces(t)
-                        sim._fast_articulated_inertia(t)
-                        sim._fast_accelerations_integrate(t)
+                control_step(sim, fused)
                 refresh = water_state(sim, 5)
                 sim.copy_slot(10, 0)
                 sim.water.copy_last_to_first()
