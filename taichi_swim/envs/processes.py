@@ -24,6 +24,7 @@ import threading
 import time
 import traceback
 from multiprocessing.connection import wait as wait_any
+from multiprocessing.reduction import ForkingPickler
 
 import gymnasium as gym
 import numpy as np
@@ -37,6 +38,7 @@ from .swim import SwimVectorEnv
 #: counts as hung; generous, since a worker's first step or window compiles its kernels
 DEFAULT_TIMEOUT = 1800.0
 CLOSE_GRACE = 5.0       # seconds close() waits for a worker to exit on its own before killing it
+SMALL_MESSAGE = 16384   # bytes: a message this small is written to a worker's empty pipe without blocking
 
 
 class WorkerError(RuntimeError):
@@ -244,24 +246,32 @@ class ProcessVectorEnv(VectorEnv):
         for i, proc in enumerate(self._procs):
             if not proc.is_alive():
                 self._fail(self._dead(i))
-        # a large message blocks in send until the worker reads it: send from threads, so that a hung worker
-        # cannot block us beyond the timeout
+        # A message that fits the pipe's buffer is written at once: the worker has read every earlier one (each
+        # command waits for its reply), so the buffer is empty. A large one blocks in send until the worker reads
+        # it: send those from threads, so that a hung worker cannot block us beyond the timeout. (A thread per
+        # message cost about 0.1 ms, a few per cent of a step at 64 envs.)
+        messages = [ForkingPickler.dumps((command, payload)) for payload in payloads]
         errors = [None] * self.workers
 
         def send(i):
             try:
-                self._conns[i].send((command, payloads[i]))
+                self._conns[i].send_bytes(messages[i])
             except (BrokenPipeError, ConnectionResetError, OSError) as exc:
                 errors[i] = exc
-        threads = [threading.Thread(target=send, args=(i,), daemon=True) for i in range(self.workers)]
-        for t in threads:
+        large = [i for i, m in enumerate(messages) if len(m) > SMALL_MESSAGE]
+        for i in range(self.workers):
+            if i not in large:
+                send(i)
+        threads = {i: threading.Thread(target=send, args=(i,), daemon=True) for i in large}
+        for t in threads.values():
             t.start()
         deadline = None if self.timeout is None else time.monotonic() + self.timeout
-        for i, t in enumerate(threads):
+        for i, t in threads.items():
             t.join(None if deadline is None else max(deadline - time.monotonic(), 0.0))
             if t.is_alive():
                 self._fail(f"{self._describe(i)}: does not read its messages within {self.timeout:g} s "
                            "(hung or stopped?)")
+        for i in range(self.workers):
             if errors[i] is not None:
                 self._fail(self._dead(i))
 
