@@ -402,3 +402,27 @@ def test_render_frame_shows_body_and_bar(bar_env):
     no_body = renderer.render(dc.replace(scene, centers=scene.centers + np.array([0.0, 0.0, 50.0])), camera)
     assert (np.abs(frame.astype(int) - no_bar).sum(axis=2) > 30).sum() >= 4       # the bar's pixels
     assert (np.abs(frame.astype(int) - no_body).sum(axis=2) > 30).sum() >= 200    # the body's pixels
+
+
+@pytest.mark.parametrize("algo", ["ddpg", "a2c"])
+def test_the_thesis_trainers_run_on_the_bar(algo):
+    """DDPG and A2C (Stable-Baselines3 through the VecEnv adapter) train on the bar env: 300 env steps of 50-step
+    episodes, finished episodes with finite returns no better than the maximum per-step reward allows, finite
+    weights."""
+    from taichi_swim.envs.make import make_env
+    from taichi_swim.train.a2c import A2C, A2CConfig
+    from taichi_swim.train.ddpg import DDPG, DDPGConfig
+    env = make_env("taichi_swim/HumanoidBar-v0", 2, {"episode_length": 50})
+    try:
+        if algo == "ddpg":
+            trainer = DDPG(env, DDPGConfig(num_envs=2, num_env_steps=300, learning_starts=100, batch_size=16,
+                                           iteration_steps=100, hidden_sizes=(16,), activation="relu"))
+        else:
+            trainer = A2C(env, A2CConfig(num_envs=2, num_env_steps=300, iteration_steps=100, hidden_sizes=(16, 16)))
+        returns = []
+        trainer.learn(lambda _trainer, metrics: returns.extend(metrics["episode_returns"]))
+        assert trainer.global_step >= 300 and len(returns) >= 4
+        assert np.isfinite(returns).all() and max(returns) <= 50 * env.unwrapped.max_step_reward
+        assert all(bool(torch.isfinite(p).all()) for p in trainer.actor.parameters())
+    finally:
+        env.close()
