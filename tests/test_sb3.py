@@ -262,3 +262,10 @@ def test_adapter_on_the_swimming_env_times_out_like_sb3_expects():
     assert {"reward_head_above_water", "reward_upright"} <= set(episodes["reward_terms"])
     assert vec.blown_up == vec.nonfinite == 0
     vec.close()
+
+
+def test_the_linear_learning_rate_decays_to_zero_and_never_below():
+    from taichi_swim.train.sb3_trainer import lr_schedule
+    schedule = lr_schedule(1e-3, True)
+    assert schedule(1.0) == 1e-3 and schedule(0.25) == 2.5e-4 and schedule(-0.01) == 0.0
+    assert lr_schedule(1e-3, False) == 1e-3

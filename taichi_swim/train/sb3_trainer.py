@@ -54,8 +54,9 @@ def activation_class(name: str) -> type[nn.Module]:
 
 
 def lr_schedule(lr: float, linear_decay: bool):
-    """SB3 learning-rate schedule: constant, or linear to 0 over the run (SB3's progress_remaining 1 -> 0)."""
-    return (lambda progress_remaining: lr * progress_remaining) if linear_decay else lr
+    """SB3 learning-rate schedule: constant, or linear to 0 over the run (SB3's progress_remaining 1 -> 0; it goes
+    below 0 in the last rollout when that overshoots num_env_steps, where the rate stays 0)."""
+    return (lambda progress_remaining: lr * max(progress_remaining, 0.0)) if linear_decay else lr
 
 
 class SB3Trainer(Trainer):
