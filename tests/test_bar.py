@@ -8,17 +8,10 @@ import sys
 import numpy as np
 import pytest
 import torch
+
 from gradcheck import check_directional
 from models import control_step
-
-from taichi_swim.envs.bar import (
-    BAR_HEIGHT,
-    MODEL_FILE,
-    BarConfig,
-    bar_model,
-    forward,
-    load_poses,
-)
+from taichi_swim.envs.bar import BAR_HEIGHT, MODEL_FILE, BarConfig, bar_model, forward, load_poses
 from taichi_swim.model.mjcf import MjcfError, _quat_mat, load_mjcf
 
 mujoco = pytest.importorskip("mujoco")

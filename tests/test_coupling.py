@@ -2,8 +2,8 @@
 import numpy as np
 import pytest
 import torch
-from models import chain_spec, control_step
 
+from models import chain_spec, control_step
 from taichi_swim.envs.swim import bilinear
 from taichi_swim.kernels import pool
 from taichi_swim.kernels.articulation import SimParams

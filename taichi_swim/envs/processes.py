@@ -248,8 +248,8 @@ class ProcessVectorEnv(VectorEnv):
                 self._fail(self._dead(i))
         # A message that fits the pipe's buffer is written at once: the worker has read every earlier one (each
         # command waits for its reply), so the buffer is empty. A large one blocks in send until the worker reads
-        # it: send those from threads, so that a hung worker cannot block us beyond the timeout. (A thread per
-        # message cost about 0.1 ms, a few per cent of a step at 64 envs.)
+        # it: send those from threads, so that a hung worker cannot block us beyond the timeout. (A thread for every
+        # message made the bar env's step at 64 envs 1.45x slower: benchmarks/README.md, bench_bar.py.)
         messages = [ForkingPickler.dumps((command, payload)) for payload in payloads]
         errors = [None] * self.workers
 
@@ -258,11 +258,10 @@ class ProcessVectorEnv(VectorEnv):
                 self._conns[i].send_bytes(messages[i])
             except (BrokenPipeError, ConnectionResetError, OSError) as exc:
                 errors[i] = exc
-        large = [i for i, m in enumerate(messages) if len(m) > SMALL_MESSAGE]
-        for i in range(self.workers):
-            if i not in large:
-                send(i)
-        threads = {i: threading.Thread(target=send, args=(i,), daemon=True) for i in large}
+        large = {i for i, m in enumerate(messages) if len(m) > SMALL_MESSAGE}
+        for i in set(range(self.workers)) - large:
+            send(i)
+        threads = {i: threading.Thread(target=send, args=(i,), daemon=True) for i in sorted(large)}
         for t in threads.values():
             t.start()
         deadline = None if self.timeout is None else time.monotonic() + self.timeout
