@@ -65,21 +65,23 @@ def crest(w, eta_row, xmin):
 def test_config_validation_names_the_field():
     for kw, name in [(dict(mode="wavy"), "mode"), (dict(resolution=8), "resolution"), (dict(resolution=200), "resolution"),
                      (dict(depth=0.0), "depth"), (dict(damping=-1.0), "damping"), (dict(drag_model="cubic"), "drag_model"),
-                     (dict(buoyancy_cells=0), "buoyancy_cells"), (dict(substeps=0), "substeps"),
+                     (dict(buoyancy_cells=0), "buoyancy_cells"), (dict(substeps=-1), "substeps"),
                      (dict(drag_fraction="all"), "drag_fraction"), (dict(refresh_every=0), "refresh_every"),
                      (dict(smoothing=-1e-3), "smoothing"), (dict(density=float("nan")), "density")]:
         with pytest.raises(ValueError, match=name):
             WaterConfig(**kw)
     cfg = WaterConfig(resolution=128)
     assert cfg.cfl(DT) < 0.5
-    with pytest.raises(ValueError, match="substeps >= 3"):
-        grid(WaterConfig(resolution=128, dt=1.0 / 48.0), 1, 2)
+    assert cfg.num_substeps == 2 and WaterConfig(resolution=32).num_substeps == 1
+    with pytest.raises(ValueError, match="substeps >= 2"):
+        grid(WaterConfig(resolution=128, substeps=1), 1, 2)
 
 
 # ---------------------------------------------------------------------------------------------- waves
-@pytest.fixture(scope="module")
-def undamped():
-    return grid(water(resolution=64, damping=0.0, refresh_every=1), 1, 2)
+@pytest.fixture(scope="module", params=[1, 5], ids=["water_step_1", "water_step_5"])
+def undamped(request):
+    """Undamped water that steps every simulation step, or once per 5 (the default refresh)."""
+    return grid(water(resolution=64, damping=0.0, refresh_every=request.param), 1, request.param + 1)
 
 
 def plane_wave(w, x0, sigma, amp, moving_right=False):
@@ -109,10 +111,11 @@ def test_reflective_wall_returns_the_wave(undamped):
     w = undamped
     plane_wave(w, 2.0, 0.25, 0.01, moving_right=True)
     vol0, e0 = w.volume(0)[0], w.wave_energy(0, DT)[0]
-    advance(w, 144)                                       # 0.3 s: still heading for the wall at x = 4
+    n_out = 144 // (w.T - 1) * (w.T - 1)
+    advance(w, n_out)                                     # 0.3 s: still heading for the wall at x = 4
     x_out, _ = crest(w, w.eta_numpy(0)[0, :, 5], 2.0)
-    assert abs(x_out - (2.0 + C * 0.3)) < 0.05
-    n_back = round(2 * 2.0 / C / DT) - 144                # round trip 2 -> 4 -> 2
+    assert abs(x_out - (2.0 + C * n_out * DT)) < 0.05
+    n_back = round((2 * 2.0 / C / DT - n_out) / (w.T - 1)) * (w.T - 1)     # round trip 2 -> 4 -> 2
     advance(w, n_back)
     x_back, amp = crest(w, w.eta_numpy(0)[0, :, 5], -1.0)
     u, _ = w.velocity_numpy(0)
@@ -135,7 +138,7 @@ def test_energy_conserved_without_damping(undamped):
         advance(w, 60)
         assert abs(w.wave_energy(0, DT)[0] / e0 - 1.0) < 1e-10
         worst_plain = max(worst_plain, abs(w.wave_energy(0)[0] / p0 - 1.0))
-    assert worst_plain < 0.01
+    assert worst_plain < 0.05 * w.config.cfl(DT)               # the two differ by O(c dts / dx)
 
 
 @pytest.fixture(scope="module")

@@ -784,6 +784,10 @@ class Simulator:
         """Advance all envs ``count`` steps from slot t0 (fast path, one launch; not differentiable)."""
         if t0 < 0 or t0 + count >= self.T + (0 if count else 1):
             raise ValueError(f"steps {t0}..{t0 + count} exceed the {self.T} time slots")
+        end = t0 + count
+        if self.has_grid and count and (t0 % self.refresh_every or end % self.refresh_every and end != self.T - 1):
+            raise ValueError(f"steps {t0}..{end}: with grid water a run of steps starts on a water-refresh step and "
+                             f"ends on one or on slot {self.T - 1} (refresh every {self.refresh_every} steps)")
         if count:
             # Taichi's caching of loop-invariant field loads miscompiles this kernel's step loop for the grips
             # (the hands left the bar within seconds); without it the kernel matches the stage kernels.

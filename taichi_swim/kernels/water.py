@@ -13,22 +13,26 @@ are about 1 % of the kept ones, while the linear form gives exact volume conserv
 the time stepper conserves exactly (undamped) or never increases (damped), no wetting/drying cases and a
 branch-free, cheap adjoint. Walls are reflective: the wall-face velocities are zero.
 
-Time stepping (per substep of length dts = dt / substeps), a damped symplectic Euler:
-    u[k+1]   = gam u[k] - (1 + gam)/2 dts g Gx(eta[k]) + imp_u[t] / (rho A depth substeps),  gam = exp(-damping dts)
-    eta[k+1] = eta[k] - dts depth div(u[k+1], v[k+1]) + disp[t] - disp_in[k],   disp_in[k+1] = disp[t]
+Time stepping. The water advances once per water-refresh interval: at refresh step t (t % refresh_every == 0)
+by n = min(refresh_every, time_len - 1 - t) simulation steps at once, in ``substeps`` substeps of length
+dts = n dt / substeps, a damped symplectic Euler from internal slot k to k' = k + n:
+    u[k']   = gam u[k] - (1 + gam)/2 dts g Gx(eta[k]) + imp_u[t] / (rho A depth substeps),  gam = exp(-damping dts)
+    eta[k'] = eta[k] - dts depth div(u[k'], v[k']) + disp[t] - disp_in[k],   disp_in[k'] = disp[t]
 (the damping acts on the time-centred velocity, which makes the scheme's energy ``wave_energy(t, dt)``
-non-increasing). Stable for c dts / dx < 1/sqrt(2), c = sqrt(g depth); ``check_dt`` demands <= 0.5.
+non-increasing). Stable for c dts / dx < 1/sqrt(2), c = sqrt(g depth); ``check_dt`` demands <= 0.5. The body
+reads the water and deposits its sources only on refresh steps, and holds its water forces in between, so the
+steps between refreshes would be free evolution: one step of n dt does them at a fifth of the cost (with the
+default refresh of 5 and 0.25 m cells, c dts / dx = 0.18).
 
 Coupling sources (per public slot t, written by the body's ``box_wrench`` on water-refresh steps):
 ``disp[t]`` is the water depth displaced by the body (m, its volume below the still level / cell area) and
 ``imp_u[t]``, ``imp_v[t]`` the horizontal drag reaction impulses on the faces (N s). ``disp_in`` is the displacement
-already contained in eta, so the water volume sum((eta - disp_in) A) is conserved to round-off. On steps that are not
-refresh steps the sources are held (``hold_sources``: disp[t] = disp_in, no impulse), matching the held water
-forces on the body.
+already contained in eta, so the water volume sum((eta - disp_in) A) is conserved to round-off.
 
 Slots. Public slots t = 0 .. time_len-1 (the engine's simulation steps). With ``substeps`` = S the state
-fields have internal slots k = t S + s (k = t when S = 1, the default). Step t reads state slot t S and the
-sources of slot t and writes state slots t S + 1 .. (t+1) S. The differentiable path launches one kernel per
+fields have internal slots k = t S + s n (k = t when S = 1, the default). Refresh step t reads state slot t S
+and the sources of slot t and writes state slots t S + n .. (t + n) S; the slots in between are not written, so
+the water is read only at refresh steps and at the window's last slot. The differentiable path launches one kernel per
 stage (``step_launches``); its two solver stages carry hand-written gather-form adjoints (exact transposes of
 the forward, no atomics; Taichi's own adjoint of them is ~10x slower). The fast path (``step_env``) does the same
 arithmetic for one env in one thread.
@@ -65,7 +69,7 @@ class WaterConfig:
     buoyancy_cells: int = 2       #: sub-boxes per box axis for buoyancy (1 = the assignment's whole-box rule; 1..3)
     smoothing: float = 1e-3       #: m, half-width of the C1 rounding of the submerged-height clamps (0 = exact)
     drag_at: str = "faces"        #: "faces": each face's drag from its own velocity; "centre": ASSIGNMENT_WATER
-    substeps: int = 1             #: water substeps per simulation step (raise if check_dt complains)
+    substeps: int = 0             #: substeps per water step (of refresh_every simulation steps); 0: the fewest within the CFL limit
     dt: float = 1.0 / 480.0       #: s, simulation step (drag impulse deposit and CFL check)
     refresh_every: int = 5        #: water forces are recomputed every this many simulation steps, held in between
 
@@ -85,8 +89,8 @@ class WaterConfig:
         need(self.drag_fraction in ("box", "face"), "drag_fraction", "must be 'box' or 'face'")
         need(isinstance(self.buoyancy_cells, (int, np.integer)) and 1 <= self.buoyancy_cells <= 3,
              "buoyancy_cells", "must be an integer in 1..3")
-        need(isinstance(self.substeps, (int, np.integer)) and 1 <= self.substeps <= 64, "substeps",
-             "must be an integer in 1..64")
+        need(isinstance(self.substeps, (int, np.integer)) and 0 <= self.substeps <= 64, "substeps",
+             "must be an integer in 0..64")
         need(isinstance(self.refresh_every, (int, np.integer)) and self.refresh_every >= 1, "refresh_every", "must be >= 1")
         need(self.drag_at in ("faces", "centre"), "drag_at", "must be 'faces' or 'centre'")
 
@@ -105,9 +109,17 @@ class WaterConfig:
         """Shallow-water wave speed sqrt(g depth) (m/s)."""
         return math.sqrt(self.gravity * self.depth)
 
+    @property
+    def num_substeps(self) -> int:
+        """Substeps per water step: ``substeps``, or for 0 the fewest that keep c dts / dx <= 0.5 at ``dt``."""
+        if self.substeps:
+            return int(self.substeps)
+        return max(1, math.ceil(self.wave_speed * self.dt * self.refresh_every / self.dx / _CFL_MAX))
+
     def cfl(self, dt: float) -> float:
-        """Courant number c (dt / substeps) / dx of a simulation step dt (s)."""
-        return self.wave_speed * dt / self.substeps / self.dx
+        """Courant number c dts / dx of a water substep, dts = dt refresh_every / num_substeps, at a simulation
+        step dt (s)."""
+        return self.wave_speed * dt * self.refresh_every / self.num_substeps / self.dx
 
 
 @ti.data_oriented
@@ -121,7 +133,7 @@ class WaterGrid:
     x = -extent/2 + i dx (i = 0 and R are walls, always 0), v face (i, j) at y = -extent/2 + j dx.
     requires_grad allocates the gradient fields (differentiable path).
 
-    Stepping: differentiable ``step_launches(t, dt)`` / ``step`` / ``step_grad`` over the stages ``hold_sources``,
+    Stepping: differentiable ``step_launches(t, dt)`` / ``step`` / ``step_grad`` over the stages
     ``step_velocity``, ``step_height``; fast ``step_env`` (func) / ``step_all_fast`` (kernel). Sources:
     ``clear_sources`` / ``clear_sources_env``, deposits by ``box_wrench``. Coupling funcs: ``surface_height``,
     ``water_velocity``, ``box_wrench``, ``box_wrench_no_deposit``.
@@ -135,7 +147,7 @@ class WaterGrid:
             raise ValueError(f"time_len must be an integer >= 2, got {time_len!r}")
         c = config
         self.config = c
-        self.E, self.T, self.S = int(num_envs), int(time_len), int(c.substeps)
+        self.E, self.T, self.S = int(num_envs), int(time_len), c.num_substeps
         self.K = (self.T - 1) * self.S + 1
         self.R = int(c.resolution)
         self.has_grid = c.mode == "grid"
@@ -186,49 +198,61 @@ class WaterGrid:
 
     # ------------------------------------------------------------------ per-row updates
     @ti.func
-    def _coefs(self, dt):
-        """(gam, kick, flux) of a substep of a simulation step dt (s)."""
-        dts = dt / self.S
+    def _interval(self, t, s):
+        """Substep s of refresh step t's water step: (k, k1, n), reading internal slot k, writing k1 = k + n,
+        over n simulation steps."""
+        n = ti.min(self.refresh_every, self.T - 1 - t)
+        k = t * self.S + s * n
+        return k, k + n, n
+
+    @ti.func
+    def _coefs(self, n, dt):
+        """(gam, kick, flux) of a substep of a water step over n simulation steps of dt (s)."""
+        dts = n * dt / self.S
         gam = ti.exp(-self.config.damping * dts)
         return gam, 0.5 * (1.0 + gam) * dts * self.config.gravity * self.inv_dx, self.config.depth * dts * self.inv_dx
 
     @ti.func
-    def _u_row(self, k, t, e, i, dt):
+    def _u_row(self, t, s, e, i, dt):
         """Interior x faces (i, 0..R-1), 1 <= i < R."""
-        gam, kick, _ = self._coefs(dt)
+        k, k1, n = self._interval(t, s)
+        gam, kick, _ = self._coefs(n, dt)
         for j in range(self.R):
-            self.u[k + 1, e, i, j] = (gam * self.u[k, e, i, j] - kick * (self.eta[k, e, i, j] - self.eta[k, e, i - 1, j])
-                                      + self.imp_scale * self.imp_u[t, e, i, j])
+            self.u[k1, e, i, j] = (gam * self.u[k, e, i, j] - kick * (self.eta[k, e, i, j] - self.eta[k, e, i - 1, j])
+                                   + self.imp_scale * self.imp_u[t, e, i, j])
 
     @ti.func
-    def _v_row(self, k, t, e, i, dt):
+    def _v_row(self, t, s, e, i, dt):
         """Interior y faces (i, 1..R-1), 0 <= i < R."""
-        gam, kick, _ = self._coefs(dt)
+        k, k1, n = self._interval(t, s)
+        gam, kick, _ = self._coefs(n, dt)
         for j in range(1, self.R):
-            self.v[k + 1, e, i, j] = (gam * self.v[k, e, i, j] - kick * (self.eta[k, e, i, j] - self.eta[k, e, i, j - 1])
-                                      + self.imp_scale * self.imp_v[t, e, i, j])
+            self.v[k1, e, i, j] = (gam * self.v[k, e, i, j] - kick * (self.eta[k, e, i, j] - self.eta[k, e, i, j - 1])
+                                   + self.imp_scale * self.imp_v[t, e, i, j])
 
     @ti.func
-    def _cell_row(self, k, t, e, i, dt):
+    def _cell_row(self, t, s, e, i, dt):
         """Cells (i, 0..R-1)."""
-        _, _, flux = self._coefs(dt)
+        k, k1, n = self._interval(t, s)
+        _, _, flux = self._coefs(n, dt)
         for j in range(self.R):
-            div = ((self.u[k + 1, e, i + 1, j] - self.u[k + 1, e, i, j])
-                   + (self.v[k + 1, e, i, j + 1] - self.v[k + 1, e, i, j]))
+            div = ((self.u[k1, e, i + 1, j] - self.u[k1, e, i, j])
+                   + (self.v[k1, e, i, j + 1] - self.v[k1, e, i, j]))
             src = self.disp[t, e, i, j]
-            self.eta[k + 1, e, i, j] = self.eta[k, e, i, j] - flux * div + (src - self.disp_in[k, e, i, j])
-            self.disp_in[k + 1, e, i, j] = src
+            self.eta[k1, e, i, j] = self.eta[k, e, i, j] - flux * div + (src - self.disp_in[k, e, i, j])
+            self.disp_in[k1, e, i, j] = src
 
     @ti.func
-    def _velocity_adjoint_row(self, k, t, e, i, dt):
+    def _velocity_adjoint_row(self, t, s, e, i, dt):
         """Adjoint of _u_row/_v_row for row i, in gather form (each thread writes only row i: no atomics)."""
-        gam, kick, _ = self._coefs(dt)
+        k, k1, n = self._interval(t, s)
+        gam, kick, _ = self._coefs(n, dt)
         R = ti.static(self.R)
         for j in range(R):
-            ug = self.u.grad[k + 1, e, i, j] * ti.cast(i > 0, float)
-            vg = self.v.grad[k + 1, e, i, j] * ti.cast(j > 0, float)
-            ug1 = self.u.grad[k + 1, e, i + 1, j] * ti.cast(i + 1 < R, float)
-            vg1 = self.v.grad[k + 1, e, i, j + 1] * ti.cast(j + 1 < R, float)
+            ug = self.u.grad[k1, e, i, j] * ti.cast(i > 0, float)
+            vg = self.v.grad[k1, e, i, j] * ti.cast(j > 0, float)
+            ug1 = self.u.grad[k1, e, i + 1, j] * ti.cast(i + 1 < R, float)
+            vg1 = self.v.grad[k1, e, i, j + 1] * ti.cast(j + 1 < R, float)
             self.u.grad[k, e, i, j] = self.u.grad[k, e, i, j] + gam * ug
             self.v.grad[k, e, i, j] = self.v.grad[k, e, i, j] + gam * vg
             self.imp_u.grad[t, e, i, j] = self.imp_u.grad[t, e, i, j] + self.imp_scale * ug
@@ -236,61 +260,57 @@ class WaterGrid:
             self.eta.grad[k, e, i, j] = self.eta.grad[k, e, i, j] + kick * ((ug1 - ug) + (vg1 - vg))
 
     @ti.func
-    def _height_adjoint_row(self, k, t, e, i, dt):
+    def _height_adjoint_row(self, t, s, e, i, dt):
         """Adjoint of _cell_row for row i, in gather form."""
-        _, _, flux = self._coefs(dt)
+        k, k1, n = self._interval(t, s)
+        _, _, flux = self._coefs(n, dt)
         for j in range(self.R):
-            eg = self.eta.grad[k + 1, e, i, j]
+            eg = self.eta.grad[k1, e, i, j]
             self.eta.grad[k, e, i, j] = self.eta.grad[k, e, i, j] + eg
             self.disp_in.grad[k, e, i, j] = self.disp_in.grad[k, e, i, j] - eg
-            self.disp.grad[t, e, i, j] = self.disp.grad[t, e, i, j] + eg + self.disp_in.grad[k + 1, e, i, j]
+            self.disp.grad[t, e, i, j] = self.disp.grad[t, e, i, j] + eg + self.disp_in.grad[k1, e, i, j]
             if i > 0:
-                self.u.grad[k + 1, e, i, j] = self.u.grad[k + 1, e, i, j] + flux * (eg - self.eta.grad[k + 1, e, i - 1, j])
+                self.u.grad[k1, e, i, j] = self.u.grad[k1, e, i, j] + flux * (eg - self.eta.grad[k1, e, i - 1, j])
             if j > 0:
-                self.v.grad[k + 1, e, i, j] = self.v.grad[k + 1, e, i, j] + flux * (eg - self.eta.grad[k + 1, e, i, j - 1])
+                self.v.grad[k1, e, i, j] = self.v.grad[k1, e, i, j] + flux * (eg - self.eta.grad[k1, e, i, j - 1])
 
     # ------------------------------------------------------------------ differentiable path (one stage per kernel)
     @ti.kernel
-    def _velocity(self, k: ti.i32, dt: float):
+    def _velocity(self, t: ti.i32, s: ti.i32, dt: float):
         for e, i in ti.ndrange(self.E, self.R):
             if i > 0:
-                self._u_row(k, k // self.S, e, i, dt)
-            self._v_row(k, k // self.S, e, i, dt)
+                self._u_row(t, s, e, i, dt)
+            self._v_row(t, s, e, i, dt)
 
     @ti.kernel
-    def _velocity_adjoint(self, k: ti.i32, dt: float):
+    def _velocity_adjoint(self, t: ti.i32, s: ti.i32, dt: float):
         for e, i in ti.ndrange(self.E, self.R):
-            self._velocity_adjoint_row(k, k // self.S, e, i, dt)
+            self._velocity_adjoint_row(t, s, e, i, dt)
 
     @ti.kernel
-    def _height(self, k: ti.i32, dt: float):
+    def _height(self, t: ti.i32, s: ti.i32, dt: float):
         for e, i in ti.ndrange(self.E, self.R):
-            self._cell_row(k, k // self.S, e, i, dt)
+            self._cell_row(t, s, e, i, dt)
 
     @ti.kernel
-    def _height_adjoint(self, k: ti.i32, dt: float):
+    def _height_adjoint(self, t: ti.i32, s: ti.i32, dt: float):
         for e, i in ti.ndrange(self.E, self.R):
-            self._height_adjoint_row(k, k // self.S, e, i, dt)
+            self._height_adjoint_row(t, s, e, i, dt)
 
     def _stages(self):
-        """The public differentiable stages: callables (k, dt) with a hand-written ``.grad`` (gather-form adjoint,
-        ~10x faster than Taichi's atomic one) that also work inside ``ti.ad.Tape``.
+        """The public differentiable stages: callables (t, s, dt) with a hand-written ``.grad`` (gather-form
+        adjoint, ~10x faster than Taichi's atomic one) that also work inside ``ti.ad.Tape``. Substep s of refresh
+        step t's water step (internal slots k -> k1, see ``_interval``; dt the simulation step):
 
-        step_velocity(k, dt): substep k (t = k // S) reads eta[k], u[k], v[k], imp_u[t], imp_v[t]; writes u[k+1], v[k+1].
-        step_height(k, dt): reads eta[k], disp_in[k], u[k+1], v[k+1], disp[t]; writes eta[k+1], disp_in[k+1].
+        step_velocity(t, s, dt): reads eta[k], u[k], v[k], imp_u[t], imp_v[t]; writes u[k1], v[k1].
+        step_height(t, s, dt): reads eta[k], disp_in[k], u[k1], v[k1], disp[t]; writes eta[k1], disp_in[k1].
         """
         for name, fwd, adj in (("step_velocity", self._velocity, self._velocity_adjoint),
                                ("step_height", self._height, self._height_adjoint)):
-            stage = ti.ad.grad_replaced(lambda k, dt, fwd=fwd: fwd(k, dt))
-            ti.ad.grad_for(stage)(lambda k, dt, adj=adj: adj(k, dt))
+            stage = ti.ad.grad_replaced(lambda t, s, dt, fwd=fwd: fwd(t, s, dt))
+            ti.ad.grad_for(stage)(lambda t, s, dt, adj=adj: adj(t, s, dt))
             stage.__name__ = stage.__qualname__ = name
             setattr(self, name, stage)
-
-    @ti.kernel
-    def hold_sources(self, t: ti.i32):
-        """Non-refresh step t: disp[t] = disp_in[t S] (keep the displacement), imp_u[t] = imp_v[t] = 0."""
-        for e in range(self.E):
-            self.hold_sources_env(t, e)
 
     @ti.kernel
     def clear_sources(self, t: ti.i32):
@@ -300,19 +320,17 @@ class WaterGrid:
             self.clear_sources_env(t, e)
 
     def step_launches(self, t: int, dt: float) -> list:
-        """Differentiable step t -> t+1 as [(kernel, args), ...] in order (hold_sources first on non-refresh steps).
-
-        Run them forward in order; reverse mode calls ``kernel.grad(*args)`` in reverse order. Empty in flat mode.
-        """
+        """Differentiable step t -> t+1 as [(kernel, args), ...] in order: the water step of the interval on a
+        refresh step, nothing on the others. Run them forward in order; reverse mode calls ``kernel.grad(*args)``
+        in reverse order. Empty in flat mode."""
         if not self.has_grid:
             return []
         self._live(t, self.T - 2)
         self.check_dt(dt)
-        launches = [] if t % self.refresh_every == 0 else [(self.hold_sources, (t,))]
-        for s in range(self.S):
-            k = t * self.S + s
-            launches += [(self.step_velocity, (k, dt)), (self.step_height, (k, dt))]
-        return launches
+        if t % self.refresh_every:
+            return []
+        return [launch for s in range(self.S)
+                for launch in ((self.step_velocity, (t, s, dt)), (self.step_height, (t, s, dt)))]
 
     def step(self, t: int, dt: float) -> None:
         """Differentiable path: advance all envs from slot t to t+1 (runs ``step_launches``)."""
@@ -320,7 +338,8 @@ class WaterGrid:
             kernel(*args)
 
     def step_grad(self, t: int, dt: float) -> None:
-        """Reverse mode of ``step(t, dt)``: gradients of slot t+1 (and of sources of slot t) flow into slot t."""
+        """Reverse mode of ``step(t, dt)``: gradients of the water step's last slot (and of sources of slot t)
+        flow into slot t."""
         self.zero_intermediate_grads(t)
         for kernel, args in reversed(self.step_launches(t, dt)):
             kernel.grad(*args)
@@ -337,29 +356,17 @@ class WaterGrid:
             self.imp_v[t, e, i, j] = 0.0
 
     @ti.func
-    def hold_sources_env(self, t, e):
-        """``hold_sources`` for env e only (serial)."""
-        for i, j in ti.ndrange(self.R, self.R):
-            self.disp[t, e, i, j] = self.disp_in[t * self.S, e, i, j]
-        for i, j in ti.ndrange(self.R + 1, self.R):
-            self.imp_u[t, e, i, j] = 0.0
-        for i, j in ti.ndrange(self.R, self.R + 1):
-            self.imp_v[t, e, i, j] = 0.0
-
-    @ti.func
     def step_env(self, t, e, dt):
-        """Step t -> t+1 of env e in the calling thread: holds the sources on non-refresh steps, then the same
-        substeps as ``step_launches``. Not differentiable (it reads what it wrote)."""
-        if t % self.refresh_every != 0:
-            self.hold_sources_env(t, e)
-        for s in range(self.S):
-            k = t * self.S + s
-            for i in range(self.R):
-                if i > 0:
-                    self._u_row(k, t, e, i, dt)
-                self._v_row(k, t, e, i, dt)
-            for i in range(self.R):
-                self._cell_row(k, t, e, i, dt)
+        """Step t -> t+1 of env e in the calling thread: on a refresh step the same water step as
+        ``step_launches``, else nothing. Not differentiable (it reads what it wrote)."""
+        if t % self.refresh_every == 0:
+            for s in range(self.S):
+                for i in range(self.R):
+                    if i > 0:
+                        self._u_row(t, s, e, i, dt)
+                    self._v_row(t, s, e, i, dt)
+                for i in range(self.R):
+                    self._cell_row(t, s, e, i, dt)
 
     @ti.kernel
     def step_all_fast(self, t: ti.i32, dt: float):
@@ -550,10 +557,10 @@ class WaterGrid:
     def wave_energy(self, t: int, dt: float = 0.0) -> np.ndarray:
         """Wave energy per env (E,) J at public slot t: 1/2 rho A (g sum eta^2 + h sum u^2 + h sum v^2
         - dts g h sum u Grad(eta)). dt = 0 gives the plain potential + kinetic energy; dt = the simulation step gives
-        the discrete energy that the stepper conserves exactly without damping and never increases with damping
-        (it differs from the plain one by O(c dts / dx))."""
+        the discrete energy (dts = dt refresh_every / substeps) that the stepper conserves exactly without damping
+        and never increases with damping (it differs from the plain one by O(c dts / dx))."""
         self._live(t)
-        self._energy(t * self.S, dt / self.S)
+        self._energy(t * self.S, dt * self.refresh_every / self.S)
         return self._acc.to_numpy()
 
     @ti.kernel
