@@ -7,6 +7,7 @@ from models import chain_spec, control_step
 from taichi_swim.envs.swim import bilinear
 from taichi_swim.kernels import pool
 from taichi_swim.kernels.articulation import SimParams
+from taichi_swim.kernels.state import Control, State, step
 from taichi_swim.kernels.water import WaterConfig
 
 RHO_W, G = 1010.0, 9.81
@@ -163,3 +164,20 @@ def test_fused_steps_match_the_stage_kernels_in_grid_water():
             np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
     finally:
         pool.release(sim)
+
+
+def test_grid_water_refuses_steps_that_end_inside_a_refresh_interval():
+    """The water advances once per refresh interval: a run of steps must start and end on its boundaries."""
+    sim, _ = box_sim(1000.0)
+    place(sim, 1.9)
+    state = State.zeros(sim)
+    for bad in (3, 7):
+        with pytest.raises(ValueError, match="refresh"):
+            step(sim, state, Control.zeros(sim), state, steps=bad)
+    with pytest.raises(ValueError, match="refresh"):
+        sim.steps(0, 3)
+    with pytest.raises(ValueError, match="refresh"):
+        sim.steps(2, 3)
+    sim.steps(0, 5)          # one interval, then the rest of the window
+    sim.steps(5, 5)
+    assert np.isfinite(sim.water.eta_numpy(10)).all()
