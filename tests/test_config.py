@@ -72,6 +72,15 @@ def test_humanoid_float_trains_with_torque_control_unless_told_otherwise():
         TrainConfig.from_saved(flat)         # settings stored flat, not per section
 
 
+def test_swim_forward_gets_the_hybrids_longer_default_budget():
+    forward = ["--env-name", "taichi_swim/HumanoidSwimForward-v0"]
+    cfg = parse_args(forward)
+    assert cfg.run.num_env_steps == cfg.ppo.num_env_steps == cfg.shac.num_env_steps == 8_000_000
+    assert parse_args(forward + ["--algo", "ppo"]).run.num_env_steps == 2_500_000
+    assert parse_args(forward + ["--num-env-steps", "500000"]).run.num_env_steps == 500_000
+    assert parse_args([]).run.num_env_steps == 1_800_000
+
+
 @pytest.mark.parametrize("algo", ["ppo", "shac", "hybrid"])
 def test_resume_restores_every_sections_settings_and_flags_override_them(tmp_path, algo):
     """The checkpoint stores each section; a resumed run gets all of them back, a flag on resume overrides one."""

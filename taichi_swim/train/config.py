@@ -56,6 +56,9 @@ RUN_WIDE = ("num_envs", "num_env_steps", "seed", "use_linear_lr_decay", "hidden_
 DEFAULT_ENV_STEPS = {"ppo": PPOConfig.num_env_steps, "hybrid": 1_800_000,
                      "shac": SHACConfig.num_env_steps, "ddpg": DDPGConfig.num_env_steps,
                      "a2c": A2CConfig.num_env_steps}
+# (env, algo) pairs whose task needs a longer run: swimming forward at 0.59 m/s took the hybrid 8M env steps in 25 min
+# (docs/experiments/swim_forward.md)
+ENV_STEPS_BY_ENV = {("taichi_swim/HumanoidSwimForward-v0", "hybrid"): 8_000_000}
 # --preset NAME: settings per algorithm ("*": every algorithm), {section: {key: value}}, applied under file and flags
 THESIS_PROTOCOL = {"eval_every_episodes": 25, "eval_episodes_per_round": 5}
 PRESETS = {"thesis": {
@@ -90,8 +93,8 @@ class RunConfig:
     num_envs: Annotated[int, _alias("--num-processes")] = 64
     """number of parallel envs (of the hybrid's ppo phase; its shac phase: --hybrid.pretrain-num-envs)"""
     num_env_steps: int | None = None
-    """env steps of the whole run, all envs together (unset: 1800000 for hybrid, 2500000 for ppo and a2c, 1000000
-    for shac and ddpg)"""
+    """env steps of the whole run, all envs together (unset: 1800000 for hybrid, 8000000 for hybrid on
+    HumanoidSwimForward, 2500000 for ppo and a2c, 1000000 for shac and ddpg)"""
     seed: int = 1
     """seed of torch and of the env resets (the final evaluation resets with seed + 10000)"""
     use_linear_lr_decay: bool = True
@@ -270,7 +273,7 @@ class TrainConfig:
         ``TRAINER_SECTIONS``, and the checks across sections; ``ConfigError`` for an invalid combination."""
         run = self.run
         taichi_env = run.env_name.startswith("taichi_swim/")
-        defaults = dict(num_env_steps=DEFAULT_ENV_STEPS[run.algo],
+        defaults = dict(num_env_steps=ENV_STEPS_BY_ENV.get((run.env_name, run.algo), DEFAULT_ENV_STEPS[run.algo]),
                         env_workers=(os.cpu_count() or 1) if taichi_env else 1,
                         control_mode="torque" if run.env_name in TORQUE_CONTROL_BY_DEFAULT else None)
         try:
