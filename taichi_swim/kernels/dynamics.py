@@ -780,14 +780,19 @@ class Simulator:
         """Body poses and velocities of slot t into ``pw``, ``Rw``, ``w``, ``v`` (one launch)."""
         self._fast_kinematics(t)
 
-    def steps(self, t0: int, count: int) -> None:
-        """Advance all envs ``count`` steps from slot t0 (fast path, one launch; not differentiable)."""
-        if t0 < 0 or t0 + count >= self.T + (0 if count else 1):
-            raise ValueError(f"steps {t0}..{t0 + count} exceed the {self.T} time slots")
+    def check_steps(self, t0: int, count: int) -> None:
+        """Raise ValueError if ``count`` steps from slot t0 leave the time slots or, with grid water, do not start
+        and end on water-refresh steps (or end on the last slot): the water advances once per refresh interval."""
         end = t0 + count
+        if t0 < 0 or end >= self.T + (0 if count else 1):
+            raise ValueError(f"steps {t0}..{end} exceed the {self.T} time slots")
         if self.has_grid and count and (t0 % self.refresh_every or end % self.refresh_every and end != self.T - 1):
             raise ValueError(f"steps {t0}..{end}: with grid water a run of steps starts on a water-refresh step and "
                              f"ends on one or on slot {self.T - 1} (refresh every {self.refresh_every} steps)")
+
+    def steps(self, t0: int, count: int) -> None:
+        """Advance all envs ``count`` steps from slot t0 (fast path, one launch; not differentiable)."""
+        self.check_steps(t0, count)
         if count:
             # Taichi's caching of loop-invariant field loads miscompiles this kernel's step loop for the grips
             # (the hands left the bar within seconds); without it the kernel matches the stage kernels.

@@ -216,7 +216,7 @@ def _load(sim: ti.template(), q: ti.types.ndarray(), qd: ti.types.ndarray(), tau
 def _copy_water(w: ti.template(), k: ti.i32, to_fields: ti.template(), eta: ti.types.ndarray(),
                 u: ti.types.ndarray(), v: ti.types.ndarray(), disp_in: ti.types.ndarray()):
     """The water state between internal slot k of the grid and the flattened (1-D) arrays (``to_fields``: arrays
-    into slot k). One flat index per array: 6x faster than indexing the arrays by (env, i, j)."""
+    into slot k). One flat index per array: 5x faster than indexing the arrays by (env, i, j)."""
     R = ti.static(w.R)
     ti.loop_config(serialize=w.serial)
     for e in range(w.E):
@@ -318,9 +318,7 @@ def step(sim: Simulator, state: State, control: Control, out: State, steps: int 
     """
     if not (isinstance(steps, (int, np.integer)) and 1 <= steps <= sim.T - 1):
         raise ValueError(f"steps must be an integer in 1..{sim.T - 1} (the simulator's time slots), got {steps!r}")
-    if sim.has_grid and steps % sim.refresh_every and steps != sim.T - 1:
-        raise ValueError(f"with grid water, steps must be a multiple of the water refresh ({sim.refresh_every}) or "
-                         f"{sim.T - 1} (the water advances once per refresh interval), got {steps}")
+    sim.check_steps(0, int(steps))            # before anything is loaded: a refused step writes nothing
     state.check(sim)
     out.check(sim)
     control.check(sim)

@@ -69,7 +69,7 @@ class WaterConfig:
     buoyancy_cells: int = 2       #: sub-boxes per box axis for buoyancy (1 = the assignment's whole-box rule; 1..3)
     smoothing: float = 1e-3       #: m, half-width of the C1 rounding of the submerged-height clamps (0 = exact)
     drag_at: str = "faces"        #: "faces": each face's drag from its own velocity; "centre": ASSIGNMENT_WATER
-    substeps: int = 0             #: substeps per water step (of refresh_every simulation steps); 0: the fewest within the CFL limit
+    substeps: int = 0             #: substeps per water step (refresh_every simulation steps); 0: the fewest within CFL
     dt: float = 1.0 / 480.0       #: s, simulation step (drag impulse deposit and CFL check)
     refresh_every: int = 5        #: water forces are recomputed every this many simulation steps, held in between
 
