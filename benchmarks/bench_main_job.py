@@ -5,8 +5,9 @@ the hybrid on HumanoidFloat-v0, 64 envs in one worker per core) in a subprocess 
 fresh directory, so the first compile is included. Printed per run: launch to the first training iteration
 (start-up and compile), the training, and the whole run with its final deterministic evaluation (10 episodes,
 head-up fraction), against the goal (>= 90 % head-up, the whole run <= 15 min on a machine 2x slower per core than
-the fastest seen, i.e. <= 7.5 min here when this machine is the fast one). The CPU calibration (a fixed
-pure-Python loop) is printed before and after; the estimate for a 2x slower machine is twice the times measured.
+the fastest seen). The CPU calibration (a fixed pure-Python loop) is printed before and after, and sampled during
+each run (``CalibrationSampler``: its median is the speed the run had); the estimate for the slow machine (a
+calibration of ``calibration.SLOW``, 0.38 s) scales the times measured by SLOW / that median.
 
     python benchmarks/bench_main_job.py [--seeds 1 2] [--out-dir /tmp/bench_main_job] [--train-args "..."]
 """
@@ -22,7 +23,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from calibration import calibration, describe
+from calibration import SLOW, CalibrationSampler, calibration, describe
 
 GOAL_HEAD, GOAL_MINUTES_SLOW = 0.9, 15.0
 
@@ -34,7 +35,8 @@ def run(seed: int, save_dir: Path, train_args: str) -> dict:
         cmd = [sys.executable, "-m", "taichi_swim.train", "--seed", str(seed), "--save-dir", str(save_dir),
                "--no-progress", *shlex.split(train_args)]
         start = time.time()
-        proc = subprocess.run(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        with CalibrationSampler() as sampler:
+            proc = subprocess.run(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         wall = time.time() - start
     if proc.returncode != 0:
         sys.exit(f"seed {seed}: exit {proc.returncode}\n{proc.stderr[-3000:]}")
@@ -48,7 +50,8 @@ def run(seed: int, save_dir: Path, train_args: str) -> dict:
     fps = {name: (int(rs[-1]["env_steps"]) - int(rs[0]["env_steps"])) /
            max(float(rs[-1]["wall_time"]) - float(rs[0]["wall_time"]), 1e-9) for name, rs in phases.items()}
     return dict(seed=seed, wall=wall, first=first, steps=int(rows[-1]["env_steps"]),
-                head=float(head.group(1)) / 100 if head else float("nan"), fps=fps)
+                head=float(head.group(1)) / 100 if head else float("nan"), fps=fps, sampler=sampler,
+                scale=SLOW / sampler.median())
 
 
 def main() -> None:
@@ -66,17 +69,19 @@ def main() -> None:
         fps = ", ".join(f"{name} {value:.0f}" for name, value in r["fps"].items())
         print(f"seed {r['seed']}: launch -> first iteration {r['first']:.0f} s (start-up and compile, empty cache); "
               f"whole run {r['wall'] / 60:.2f} min for {r['steps']:,} env steps (env steps/s: {fps}); final "
-              f"evaluation head up {100 * r['head']:.1f} % (10 episodes)", flush=True)
+              f"evaluation head up {100 * r['head']:.1f} % (10 episodes)\n  {r['sampler'].summary()}: "
+              f"{r['wall'] * r['scale'] / 60:.2f} min and {r['first'] * r['scale']:.0f} s to the first iteration "
+              f"on the slow machine (calibration {SLOW:.2f} s)", flush=True)
     after = calibration()
     print(describe())
-    calib = min(before, after)
-    slow = 2 * max(r["wall"] for r in results) / 60
-    first = 2 * max(r["first"] for r in results)
+    slow = max(r["wall"] * r["scale"] for r in results) / 60
+    first = max(r["first"] * r["scale"] for r in results)
     ok = slow <= GOAL_MINUTES_SLOW and all(r["head"] >= GOAL_HEAD for r in results)
     heads = ", ".join(f"{100 * r['head']:.1f} %" for r in results)
-    print(f"summary (calibration {calib:.3f} s here): slowest run {slow / 2:.2f} min here, {slow:.2f} min and "
-          f"{first:.0f} s to the first iteration on a machine 2x slower; head up {heads}; "
-          f"goal (>= {100 * GOAL_HEAD:.0f} %, <= {GOAL_MINUTES_SLOW:.0f} min there): {'met' if ok else 'NOT met'}")
+    print(f"summary (calibration {before:.3f} s before, {after:.3f} s after): slowest run "
+          f"{max(r['wall'] for r in results) / 60:.2f} min here, {slow:.2f} min and {first:.0f} s to the first "
+          f"iteration on the slow machine; head up {heads}; goal (>= {100 * GOAL_HEAD:.0f} %, "
+          f"<= {GOAL_MINUTES_SLOW:.0f} min there): {'met' if ok else 'NOT met'}")
 
 
 if __name__ == "__main__":
