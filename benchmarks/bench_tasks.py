@@ -6,7 +6,9 @@ each, deterministic policy, resets seeded with ``--seed``, distinct from trainin
 * ``head up``: the share of control steps with the head centre above the local surface, over the episode;
 * ``head up last``: the same over the last ``--last-seconds`` of the episode (while swimming, for the forward task);
 * ``forward``: the torso's mean x velocity over the last ``--last-seconds`` [m/s] (the forward task's speed);
-* ``head min``: the lowest per-episode head-up share (the worst of the episodes).
+* ``head min``: the lowest per-episode head-up share (the worst of the episodes);
+* ``rise s``: the mean time until the head is first above water [s] (episodes whose head never comes out count the
+  whole episode).
 
 The env is the one the policy was trained on (``TrainConfig.from_saved``) without the training's per-episode weight
 randomisation (``evaluation_env_kwargs``), at each ``--mass-scales`` and ``--water`` value. A CPU calibration (a
@@ -48,7 +50,9 @@ def measure(env, policy, episodes: int, seed: int, last_steps: int) -> dict:
         if term.any():
             raise RuntimeError(f"{int(term.sum())} episodes blew up at step {k}")
     per_episode = head.mean(axis=0)
+    first = np.where(head.any(axis=0), head.argmax(axis=0) + 1, length)    # control steps until the head is out
     return dict(head=float(per_episode.mean()), head_min=float(per_episode.min()),
+                rise=float(first.mean() * env.model.params.dt * env.config.control_skip),
                 head_last=float(head[-last_steps:].mean()), forward=float(vel[-last_steps:].mean()),
                 forward_std=float(vel[-last_steps:].mean(axis=0).std()))
 
@@ -74,7 +78,7 @@ def main():
     scales = [float(s) for s in args.mass_scales.split(",")]
     envs = {}
     print(f"{'checkpoint':<48} {'steps':>9} {'wall s':>7} {'mass':>5} {'water':>10} {'head up':>8} "
-          f"{'head min':>8} {'head up last':>12} {'forward m/s':>12}")
+          f"{'head min':>8} {'head up last':>12} {'forward m/s':>12} {'rise s':>6}")
     for run_dir in map(Path, args.load_dir):
         ckpts = sorted(run_dir.glob("ckpt_*.pt")) if args.all else []
         ckpts += [p for p in (run_dir / "final.pt", run_dir / "latest.pt") if p.is_file()][:1]
@@ -97,7 +101,8 @@ def main():
                     it = int(ckpt.stem.split("_")[1]) if ckpt.stem.startswith("ckpt_") else None
                     steps, wall = times.get(it, times[max(times)] if times and it is None else ("-", math.nan))
                     print(f"{str(ckpt):<48} {steps:>9} {wall:>7.0f} {scale:>5.2f} {water:>10} {r['head']:>8.1%} "
-                          f"{r['head_min']:>8.1%} {r['head_last']:>12.1%} {r['forward']:>+8.3f}±{r['forward_std']:.2f}",
+                          f"{r['head_min']:>8.1%} {r['head_last']:>12.1%} {r['forward']:>+8.3f}±{r['forward_std']:.2f} "
+                          f"{r['rise']:>6.3f}",
                           flush=True)
     for env in envs.values():
         env.close()
