@@ -224,6 +224,31 @@ def test_default_body_floats_and_five_percent_heavier_sinks_without_control():
     assert heights[1.05] < 1.25         # sinks (slowly: drag 300 N·s/m³ caps the speed)
 
 
+def test_rise_term_rewards_upward_speed_under_water_up_to_its_limit():
+    """The rise term is the torso's upward speed clipped to ±rise_speed_limit, times the smooth under-water flag;
+    the env reads the limit from its config and refuses a non-positive one."""
+    from taichi_swim.envs.swim import reward_terms
+    nj = 23
+    vz = torch.tensor([-4.0, 0.5, 2.5, 4.0], dtype=torch.float64)
+    parts = {"head_rel": torch.tensor([-0.3, -0.3, -0.3, 0.3], dtype=torch.float64),
+             "q": torch.zeros(4, nj, dtype=torch.float64), "qd": torch.zeros(4, nj, dtype=torch.float64),
+             "vel": torch.stack([torch.zeros(4), torch.zeros(4), vz], dim=1).to(torch.float64),
+             "up": torch.ones(4, dtype=torch.float64)}
+    lower, upper = -torch.ones(nj, dtype=torch.float64), torch.ones(nj, dtype=torch.float64)
+    under = torch.sigmoid(-parts["head_rel"] / 0.02)
+    default = reward_terms(parts, torch.zeros(4, nj), lower, upper)["rise"]
+    wide = reward_terms(parts, torch.zeros(4, nj), lower, upper, 3.0)["rise"]
+    torch.testing.assert_close(default, torch.tensor([-1.0, 0.5, 1.0, 1.0], dtype=torch.float64) * under)
+    torch.testing.assert_close(wide, torch.tensor([-3.0, 0.5, 2.5, 3.0], dtype=torch.float64) * under)
+    assert wide[3] < 1e-6                                     # head out: no rise reward
+    env = SwimVectorEnv(4, water="flat", control_mode="torque", rise_speed_limit=3.0)
+    _, terms = env.reward_torch(parts, torch.zeros(4, nj), torch.zeros(4, nj, dtype=torch.float64))
+    torch.testing.assert_close(terms["rise"], env.weights["rise"] * wide)
+    env.close()
+    with pytest.raises(ValueError, match="rise_speed_limit"):
+        SwimVectorEnv(1, water="flat", rise_speed_limit=0.0)
+
+
 def test_render_returns_frames_for_every_task():
     for env_id in TASKS:
         env = gym.make(env_id, water="flat", render_mode="rgb_array")

@@ -107,6 +107,8 @@ class SwimConfig:
     """named reward weights (see REWARD_PRESETS); default by task"""
     reward_weights: dict = field(default_factory=dict)
     """overrides of individual reward weights"""
+    rise_speed_limit: float = 1.0
+    """the rise term rewards the torso's upward speed up to this [m/s] while the head is under water"""
     invalid_action: str = "raise"
     """NaN/inf actions: 'raise' a ValueError or 'zero' them (and flag info['invalid_action'])"""
     blowup_velocity: float = 1000.0
@@ -122,7 +124,7 @@ class SwimConfig:
         for name in ("control_skip", "water_refresh", "episode_length"):
             need(isinstance(getattr(self, name), int) and getattr(self, name) >= 1, name, "must be a positive int")
         need(self.control_skip % self.water_refresh == 0, "water_refresh", "must divide control_skip")
-        for name in ("action_scale", "mass_scale", "drag_coef", "blowup_velocity"):
+        for name in ("action_scale", "mass_scale", "drag_coef", "blowup_velocity", "rise_speed_limit"):
             need(math.isfinite(getattr(self, name)) and getattr(self, name) > 0, name, "must be finite and > 0")
         for name in ("reset_noise_q", "reset_noise_qd", "water_damping", "torque_speed_limit"):
             need(math.isfinite(getattr(self, name)) and getattr(self, name) >= 0, name, "must be finite and >= 0")
@@ -176,7 +178,7 @@ class SwimVectorEnv(VectorEnv):
     weighted terms, which add up exactly to the reward): head_above_water (smooth indicator of the head
     centre above the local surface), head_clearance (height of the head centre above the surface, clipped to
     [0, 0.15 m], / 0.15), surface_distance (−depth of the head below the surface, clipped to 1 m),
-    rise (torso upward velocity, clipped to ±1 m/s, while the head is under water),
+    rise (torso upward velocity, clipped to ±rise_speed_limit, 1 m/s by default, while the head is under water),
     upright (torso z axis · world z), forward_velocity (torso x velocity, clipped to ±1 m/s), joint_velocity
     (−mean (q̇/10)², clipped), joint_limit (−share of joints in the outer 5 % of their range), torque
     (−mean (τ/τ_max)²), alive (1 per step).
@@ -460,7 +462,8 @@ class SwimVectorEnv(VectorEnv):
             torque_ratio = torch.tanh(raw / max_torque)
         else:
             torque_ratio = actions
-        raw_terms = reward_terms(parts, torque_ratio, torch.as_tensor(self.lower), torch.as_tensor(self.upper))
+        raw_terms = reward_terms(parts, torque_ratio, torch.as_tensor(self.lower), torch.as_tensor(self.upper),
+                                 self.config.rise_speed_limit)
         terms = {name: self.weights[name] * raw_terms[name] for name in REWARD_TERMS}
         reward = torch.zeros_like(parts["head_rel"])
         for name in REWARD_TERMS:
@@ -608,8 +611,9 @@ def task_quantities(state: State, surface, effector_bodies):
     }
 
 
-def reward_terms(parts, torque_ratio, lower, upper):
-    """Unweighted reward terms (torch (N,)), each in [-1, 1]."""
+def reward_terms(parts, torque_ratio, lower, upper, rise_speed_limit: float = 1.0):
+    """Unweighted reward terms (torch (N,)), each in [-1, 1] but ``rise``, the torso's upward speed [m/s] within
+    ±``rise_speed_limit`` while the head is under water."""
     head_rel = parts["head_rel"]
     q = parts["q"]
     span = upper - lower
@@ -618,7 +622,8 @@ def reward_terms(parts, torque_ratio, lower, upper):
         "head_above_water": torch.sigmoid((head_rel / 0.02).clamp(-50, 50)),
         "head_clearance": head_rel.clamp(0.0, HEAD_CLEARANCE) / HEAD_CLEARANCE,
         "surface_distance": -(-head_rel).clamp(0.0, 1.0),
-        "rise": parts["vel"][:, 2].clamp(-1.0, 1.0) * torch.sigmoid((-head_rel / 0.02).clamp(-50, 50)),
+        "rise": parts["vel"][:, 2].clamp(-rise_speed_limit, rise_speed_limit)
+        * torch.sigmoid((-head_rel / 0.02).clamp(-50, 50)),
         "upright": parts["up"],
         "forward_velocity": parts["vel"][:, 0].clamp(-1.0, 1.0),
         "joint_velocity": -((parts["qd"] / 10.0) ** 2).mean(dim=1).clamp(0.0, 1.0),
