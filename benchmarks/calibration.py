@@ -19,11 +19,15 @@ FASTEST = 0.19      #: the fastest calibration seen on a machine of this kind [s
 SLOW = 2 * FASTEST  #: a machine 2x slower per core than the fastest: the one wall-clock goals must hold on [s]
 
 
+def _loop(n: int) -> None:
+    sum(i * i % 7 for i in range(n))
+
+
 def calibration(repeats: int = 3) -> float:
     best = float("inf")
     for _ in range(repeats):
         t = time.perf_counter()
-        sum(i * i % 7 for i in range(LOOP))
+        _loop(LOOP)
         best = min(best, time.perf_counter() - t)
     return best
 
@@ -37,7 +41,7 @@ def cpu_calibration(fraction: int = 5) -> float:
     """The calibration loop's CPU time [s]: 1/``fraction`` of it run on this thread and scaled up (thread CPU
     time, so the figure is the core's speed whether or not other processes share it)."""
     t = time.thread_time()
-    sum(i * i % 7 for i in range(LOOP // fraction))
+    _loop(LOOP // fraction)
     return fraction * (time.thread_time() - t)
 
 
