@@ -2,6 +2,8 @@
 import csv
 import os
 import signal
+import subprocess
+import sys
 import time
 
 import gymnasium as gym
@@ -110,3 +112,69 @@ def test_a_stopped_worker_times_out_naming_it_and_close_does_not_block():
         for p in procs:
             if p.exitcode is None:
                 os.kill(p.pid, signal.SIGKILL)
+
+
+PARENT_SCRIPT = """
+import sys
+import time
+
+from taichi_swim.envs.processes import ProcessVectorEnv
+
+
+class SlowToBuild:
+    '''An env whose construction takes a minute, as a long first kernel compile does.'''
+
+    def __init__(self, num_envs, **kwargs):
+        time.sleep(60)
+
+
+if __name__ == "__main__":
+    ProcessVectorEnv(2, workers=2, env_class=SlowToBuild)
+"""
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for entry in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            with open(f"/proc/{entry}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+        except (FileNotFoundError, ProcessLookupError):     # exited meanwhile
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(entry))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="needs Linux's /proc and prctl")
+def test_workers_building_their_envs_die_with_a_parent_killed_by_sigkill(tmp_path):
+    script = tmp_path / "parent.py"
+    script.write_text(PARENT_SCRIPT)
+    parent = subprocess.Popen([sys.executable, str(script)], cwd=tmp_path)
+    workers = []
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and len(workers) < 2:   # the two workers (and spawn's resource tracker)
+            time.sleep(0.2)
+            workers = [p for p in _children(parent.pid) if b"spawn_main" in open(f"/proc/{p}/cmdline", "rb").read()]
+        assert len(workers) == 2, "the workers did not start"
+        time.sleep(2.0)                             # they are now in their minute-long construction
+        assert all(_alive(p) for p in workers)
+        parent.kill()
+        parent.wait()
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and any(_alive(p) for p in workers):
+            time.sleep(0.1)
+        assert not any(_alive(p) for p in workers), "workers outlived their killed parent"
+    finally:
+        parent.kill()
+        for p in filter(_alive, workers):
+            os.kill(p, signal.SIGKILL)

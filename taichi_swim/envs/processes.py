@@ -14,12 +14,17 @@ the workers with ``run_async`` (``taichi_swim.train.shac.shac_window_in_worker``
 
 A worker that dies, or does not answer within ``worker_timeout`` seconds (a hang, a SIGSTOP), raises a
 ``WorkerError`` naming the worker, its pid and its envs; the env is unusable afterwards. ``close()`` never waits
-long: workers that do not exit when asked are killed, and all are reaped (no zombies).
+long: workers that do not exit when asked are killed, and all are reaped (no zombies). On Linux a worker is
+also killed by the kernel when the thread that built the env ends, so a parent killed by SIGKILL leaves no workers
+behind, even ones in the middle of a kernel compile (which would notice a closed pipe only when the compile ends).
 """
 from __future__ import annotations
 
+import ctypes
 import multiprocessing as mp
+import os
 import signal
+import sys
 import threading
 import time
 import traceback
@@ -52,11 +57,29 @@ def split(num_envs: int, workers: int) -> list[int]:
     return [base + (i < extra) for i in range(workers)]
 
 
-def _worker(conn, num_envs: int, kwargs: dict, arch: str, precision: str, env_class=SwimVectorEnv) -> None:
-    """Worker loop: build the env, then answer (command, payload) messages until 'close'.
+PR_SET_PDEATHSIG = 1    # prctl option: the signal this process gets when its parent thread ends (Linux)
+
+
+def _die_with_parent(parent_pid: int) -> None:
+    """Linux: ask the kernel to SIGKILL this process when the thread that spawned it ends; exit now if the parent
+    is already gone. Elsewhere nothing: the worker then exits when it next finds its pipe closed."""
+    if not sys.platform.startswith("linux"):
+        return
+    if ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0) != 0:
+        return
+    if os.getppid() != parent_pid:      # the parent died before the prctl took effect
+        os._exit(1)
+
+
+def _worker(conn, num_envs: int, kwargs: dict, arch: str, precision: str, env_class=SwimVectorEnv,
+            parent_pid: int | None = None) -> None:
+    """Worker loop: build the env, then answer (command, payload) messages until 'close'. With ``parent_pid``,
+    the worker dies with the thread that spawned it (``_die_with_parent``).
 
     'run' calls ``fn(env, store, arg)`` for a payload ``(fn, arg)``; ``store`` is a dict that persists between
     runs (a policy copy, the current observation ...)."""
+    if parent_pid is not None:
+        _die_with_parent(parent_pid)
     for sig in (signal.SIGINT, signal.SIGTERM):         # Ctrl-C and SIGTERM are the parent's to handle; it closes us
         signal.signal(sig, signal.SIG_IGN)
     try:
@@ -157,10 +180,13 @@ class ProcessVectorEnv(VectorEnv):
         self._offsets = np.cumsum([0] + self.sizes)
         ctx = mp.get_context("spawn")          # Taichi's runtime must not be forked
         self._conns, self._procs, self._running = [], [], False
+        # The kernel's parent-death signal follows the spawning thread: only a main thread outlives the env.
+        parent_pid = os.getpid() if threading.current_thread() is threading.main_thread() else None
         for n in self.sizes:
             parent, child = ctx.Pipe()
             proc = ctx.Process(target=_worker, args=(child, n, dict(kwargs, render_mode=render_mode),
-                                                     config.arch, config.precision, env_class), daemon=True)
+                                                     config.arch, config.precision, env_class, parent_pid),
+                               daemon=True)
             proc.start()
             child.close()
             self._conns.append(parent)
