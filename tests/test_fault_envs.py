@@ -115,7 +115,6 @@ def test_a_stopped_worker_times_out_naming_it_and_close_does_not_block():
 
 
 PARENT_SCRIPT = """
-import sys
 import time
 
 from taichi_swim.envs.processes import ProcessVectorEnv
@@ -146,6 +145,14 @@ def _children(pid: int) -> list[int]:
     return out
 
 
+def _cmdline(pid: int) -> bytes:
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            return f.read()
+    except FileNotFoundError:
+        return b""
+
+
 def _alive(pid: int) -> bool:
     try:
         with open(f"/proc/{pid}/stat") as f:
@@ -164,7 +171,7 @@ def test_workers_building_their_envs_die_with_a_parent_killed_by_sigkill(tmp_pat
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline and len(workers) < 2:   # the two workers (and spawn's resource tracker)
             time.sleep(0.2)
-            workers = [p for p in _children(parent.pid) if b"spawn_main" in open(f"/proc/{p}/cmdline", "rb").read()]
+            workers = [p for p in _children(parent.pid) if b"spawn_main" in _cmdline(p)]
         assert len(workers) == 2, "the workers did not start"
         time.sleep(2.0)                             # they are now in their minute-long construction
         assert all(_alive(p) for p in workers)
