@@ -132,17 +132,17 @@ if __name__ == "__main__":
 """
 
 
+def _stat(pid) -> list[str] | None:
+    """The fields of /proc/PID/stat after the command name (state first, then the parent's pid), or None."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()
+    except FileNotFoundError:       # exited meanwhile
+        return None
+
+
 def _children(pid: int) -> list[int]:
-    out = []
-    for entry in filter(str.isdigit, os.listdir("/proc")):
-        try:
-            with open(f"/proc/{entry}/stat") as f:
-                fields = f.read().rsplit(")", 1)[1].split()
-        except (FileNotFoundError, ProcessLookupError):     # exited meanwhile
-            continue
-        if int(fields[1]) == pid:
-            out.append(int(entry))
-    return out
+    return [int(e) for e in filter(str.isdigit, os.listdir("/proc")) if (_stat(e) or [0, -1])[1] == str(pid)]
 
 
 def _cmdline(pid: int) -> bytes:
@@ -154,11 +154,8 @@ def _cmdline(pid: int) -> bytes:
 
 
 def _alive(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except FileNotFoundError:
-        return False
+    stat = _stat(pid)
+    return stat is not None and stat[0] != "Z"
 
 
 @pytest.mark.skipif(not os.path.isdir("/proc"), reason="needs Linux's /proc and prctl")
