@@ -27,7 +27,7 @@ def main():
 
     from taichi_swim.envs.make import make_env
     from taichi_swim.train.config import TrainConfig, init_taichi
-    from taichi_swim.train.evaluation import load_policy, numpy_policy
+    from taichi_swim.train.evaluation import evaluation_env_kwargs, load_policy, numpy_policy
 
     print(describe_cpu())
     for run_dir in map(Path, args.load_dir):
@@ -35,7 +35,7 @@ def main():
         actor, normalizer, config = load_policy(path)
         run = TrainConfig.from_saved(config).run
         init_taichi(run.precision)
-        env = make_env(run.env_name, args.episodes, run.env_kwargs)
+        env = make_env(run.env_name, args.episodes, evaluation_env_kwargs(run.env_kwargs))
         policy = numpy_policy(actor, normalizer, env.single_action_space, deterministic=True)
         rows = list(csv.DictReader((run_dir / "progress.csv").open())) if (run_dir / "progress.csv").is_file() else []
         trained = f"{int(float(rows[-1]['env_steps']))} env steps, {float(rows[-1]['wall_time']) / 60:.1f} min" \

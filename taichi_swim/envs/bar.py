@@ -45,6 +45,8 @@ class BarConfig:
     """control steps per episode (then truncated); the thesis's final set-up: 500, its first: 1000"""
     random_start: bool = True
     """start each episode from one of the 8 poses around the bar at random (thesis 3.2.2); False: hanging"""
+    top_start_fraction: float = 0.0
+    """share of the random starts that begin in the handstand on top of the bar (pose 8, a training curriculum)"""
     control_skip: int = 10
     """simulation steps per control step (10 x 1.5 ms = MuJoCo's humanoid control step, 5 x 3 ms)"""
     dt: float = 0.0015
@@ -76,6 +78,8 @@ class BarConfig:
              "must be None or > 0")
         for name in ("mass_scale", "blowup_velocity"):
             need(math.isfinite(getattr(self, name)) and getattr(self, name) > 0, name, "must be finite and > 0")
+        need(math.isfinite(self.top_start_fraction) and 0 <= self.top_start_fraction <= 1, "top_start_fraction",
+             "must be in [0, 1]")
         need(math.isfinite(self.reset_noise_qd) and 0 <= self.reset_noise_qd <= 10, "reset_noise_qd",
              "must be in [0, 10] rad/s")
         need(self.invalid_action in ("raise", "zero"), "invalid_action", "must be 'raise' or 'zero'")
@@ -168,7 +172,7 @@ class BarVectorEnv(SwimVectorEnv):
     Episodes end by time-out (``truncated``) unless the simulation blows up (non-finite, too fast, or a hand
     5 cm off the bar): that env is reset, flagged (``info["blown_up"]``, ``terminated``) and gets zeros.
     ``reset(options={"pose": k})`` starts every env from start pose k (0..7; 0 is hanging), else poses are drawn
-    at random (``random_start``) or hanging. Autoreset is same-step, as the pool's.
+    at random (``random_start``; a share ``top_start_fraction`` of them the handstand, pose 8) or hanging. Autoreset is same-step, as the pool's.
     """
 
     metadata = {"render_modes": ["rgb_array"], "autoreset_mode": gym.vector.AutoresetMode.SAME_STEP,
@@ -203,6 +207,7 @@ class BarVectorEnv(SwimVectorEnv):
             raise ValueError(f"{POSES_FILE}: poses have {poses['q'].shape[1]} coordinates, the model {self.model.nq}")
         self.start_poses = poses["q"]
         self.start_angles = poses["angle"]
+        self._reset_poses = np.concatenate([poses["q"], poses["handstand_q"][None]])    # pose 8: the handstand
         self.max_step_reward = float(poses["max_step_reward"])
         self.obs_layout = bar_observation_layout(self.nj, len(self.body_names))
         self.obs_dim = max(s.stop for s in self.obs_layout.values())
@@ -242,9 +247,11 @@ class BarVectorEnv(SwimVectorEnv):
             pose = np.full(n, self._pose_option)
         elif c.random_start:
             pose = self._rng.integers(0, len(self.start_poses), n)
+            if c.top_start_fraction > 0:
+                pose[self._rng.random(n) < c.top_start_fraction] = len(self.start_poses)
         else:
             pose = np.zeros(n, dtype=np.int64)
-        self._start_envs(envs, self.start_poses[pose])
+        self._start_envs(envs, self._reset_poses[pose])
         self.episode_pose[envs] = pose
 
     def _stagger(self, options: dict | None) -> None:

@@ -110,8 +110,9 @@ def load_policy(path) -> tuple[GaussianActor, ObsNormalizer, dict]:
     return actor, normalizer, payload["config"]
 
 
-#: env options that randomise training (per-episode weight) and are off when a trained policy is evaluated
-TRAINING_ONLY_OPTIONS = ("mass_scale_range",)
+#: env options that randomise training (per-episode weight, the bar's handstand starts) and are off when a trained
+#: policy is evaluated
+TRAINING_ONLY_OPTIONS = ("mass_scale_range", "top_start_fraction")
 #: the last part of the course handout's load dirs (``--load-dir trained_models/ppo``)
 HANDOUT_ALGO_DIRS = ("ppo", "a2c", "acktr", "shac", "hybrid", "grad")
 
