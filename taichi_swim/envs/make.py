@@ -26,56 +26,71 @@ def require_registered(env_id: str, source: str) -> None:
                               "from files are never imported; give the env with --env-name to use it)")
 
 
-def check_env_kwargs(env_id: str, kwargs: dict | None) -> None:
-    """For a taichi_swim env: ``ValueError`` naming the first unknown or invalid constructor kwarg (the checks of
-    ``SwimConfig.validate``), without building the env, so that bad ``--env-options`` fail before any worker
-    starts. Other envs' kwargs are left to their constructors."""
-    import dataclasses
-    import inspect
-
+def _taichi_swim_classes(env_id: str):
+    """(gymnasium spec, config class, vector env class) of a taichi_swim env id (the pool's or the bar's), None for
+    other ids."""
     import gymnasium as gym
-
-    from .processes import ProcessVectorEnv
-    from .swim import SwimConfig, SwimVectorEnv
 
     try:
         spec = gym.spec(env_id.split(":", 1)[-1])
     except gym.error.Error:
-        return
-    if not str(spec.vector_entry_point or "").startswith("taichi_swim."):
-        return
-    config_keys = {f.name for f in dataclasses.fields(SwimConfig)}
-    known = config_keys | (set(inspect.signature(SwimVectorEnv.__init__).parameters)
+        return None
+    entry = str(spec.vector_entry_point or "")
+    if not entry.startswith("taichi_swim."):
+        return None
+    if entry.endswith(":make_bar_vector_env"):
+        from .bar import BarConfig, BarVectorEnv
+        return spec, BarConfig, BarVectorEnv
+    from .swim import SwimConfig, SwimVectorEnv
+    return spec, SwimConfig, SwimVectorEnv
+
+
+def check_env_kwargs(env_id: str, kwargs: dict | None) -> None:
+    """For a taichi_swim env: ``ValueError`` naming the first unknown or invalid constructor kwarg (the checks of
+    its config's ``validate``), without building the env, so that bad ``--env-options`` fail before any worker
+    starts. Other envs' kwargs are left to their constructors."""
+    _task_config(env_id, kwargs)
+
+
+def _task_config(env_id: str, kwargs: dict | None):
+    """The checked task config (``SwimConfig`` or ``BarConfig``) of a taichi_swim env id with ``kwargs``, else None."""
+    import dataclasses
+    import inspect
+
+    from .processes import ProcessVectorEnv
+
+    classes = _taichi_swim_classes(env_id)
+    if classes is None:
+        return None
+    spec, config_class, vector_class = classes
+    config_keys = {f.name for f in dataclasses.fields(config_class)}
+    known = config_keys | (set(inspect.signature(vector_class.__init__).parameters)
                            | set(inspect.signature(ProcessVectorEnv.__init__).parameters)) - {"self", "kwargs", "config"}
     options = {**(spec.kwargs or {}), **(kwargs or {})}
     unknown = sorted(set(options) - known)
     if unknown:
         raise ValueError(f"env_options: unknown option {unknown[0]!r} for {env_id}; known: {sorted(known)}")
     try:
-        SwimConfig(**{k: v for k, v in options.items() if k in config_keys}).validate()
+        config = config_class(**{k: v for k, v in options.items() if k in config_keys})
+        config.validate()
     except (TypeError, ValueError) as exc:
         raise ValueError(f"env_options: {exc}") from None
+    return config
 
 
 def space_sizes(env_id: str, kwargs: dict | None) -> tuple[int, int] | None:
     """(observation size, action size) of a taichi_swim env with these kwargs, worked out without building it
     (no Taichi, no worker); None for other envs. The kwargs are checked first (``check_env_kwargs``)."""
-    import dataclasses
-
-    import gymnasium as gym
-
+    config = _task_config(env_id, kwargs)
+    if config is None:
+        return None
+    from .bar import BarConfig, bar_model, bar_observation_layout
+    if isinstance(config, BarConfig):
+        mj, _ = bar_model(config.arm_gear, config.mass_scale)
+        layout = bar_observation_layout(mj.spec.num_dofs, len(mj.body_names))
+        return max(s.stop for s in layout.values()), mj.spec.num_dofs
     from ..model.urdf import humanoid_spec
-    from .swim import SwimConfig, observation_layout
-
-    check_env_kwargs(env_id, kwargs)
-    try:
-        spec = gym.spec(env_id.split(":", 1)[-1])
-    except gym.error.Error:
-        return None
-    if not str(spec.vector_entry_point or "").startswith("taichi_swim."):
-        return None
-    names = {f.name for f in dataclasses.fields(SwimConfig)}
-    config = SwimConfig(**{k: v for k, v in {**(spec.kwargs or {}), **(kwargs or {})}.items() if k in names})
+    from .swim import observation_layout
     model = humanoid_spec()
     layout = observation_layout(model.num_dofs, len(model.geom_body), config.control_mode == "position")
     return max(s.stop for s in layout.values()), model.num_dofs
