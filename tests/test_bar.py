@@ -348,6 +348,58 @@ def test_env_contract(bar_env):
         env.reset(options={"pose": 8})
 
 
+def test_handstand_starts(bar_env):
+    """``top_start_fraction``: that share of the random starts is the handstand (pose 8) at rest, the reward's
+    maximum; the pose option and evaluation leave it out."""
+    from taichi_swim.train.evaluation import evaluation_env_kwargs
+    env, config = bar_env, bar_env.config
+    try:
+        env.config = dataclasses.replace(config, top_start_fraction=1.0)
+        env.reset(seed=2)
+        assert env.episode_pose.tolist() == [8]
+        np.testing.assert_allclose(env.state.q.numpy()[0], load_poses()["handstand_q"], atol=1e-6)
+        _, reward, _, _, _ = env.step(np.zeros((1, env.nj)))
+        assert reward[0] == pytest.approx(env.max_step_reward, rel=2e-3)
+        env.reset(seed=2, options={"pose": 3})
+        assert env.episode_pose.tolist() == [3]
+        env.config = dataclasses.replace(config, top_start_fraction=0.5)
+        poses = []
+        for seed in range(40):
+            env.reset(seed=seed)
+            poses += env.episode_pose.tolist()
+        assert 10 <= poses.count(8) <= 30 and len(set(poses) - {8}) >= 5
+    finally:
+        env.config = config
+    with pytest.raises(ValueError, match="top_start_fraction"):
+        BarConfig(top_start_fraction=1.5).validate()
+    assert evaluation_env_kwargs({"top_start_fraction": 0.3, "arm_gear": 75.0}) == {"arm_gear": 75.0}
+
+
+def test_bar_options_and_resume_through_the_cli(bar_env, tmp_path):
+    """The CLI checks the bar's env options against the bar's config (the pool's are refused, and the reverse),
+    knows its sizes without building it, and resumes a bar run."""
+    import csv
+    import json
+
+    from taichi_swim.envs.make import check_env_kwargs, space_sizes
+    from taichi_swim.train.run import main
+    bar = "taichi_swim/HumanoidBar-v0"
+    assert space_sizes(bar, {"random_start": False, "top_start_fraction": 0.5}) == (bar_env.obs_dim, bar_env.nj)
+    with pytest.raises(ValueError, match="unknown option 'water'"):
+        check_env_kwargs(bar, {"water": "grid"})
+    with pytest.raises(ValueError, match="unknown option 'top_start_fraction'"):
+        check_env_kwargs("taichi_swim/HumanoidFloat-v0", {"top_start_fraction": 0.5})
+    out = tmp_path / "run"
+    argv = ["--env-name", bar, "--algo", "ddpg", "--num-envs", "1", "--env-workers", "1", "--env-options",
+            json.dumps({"episode_length": 40, "top_start_fraction": 0.5}), "--ddpg.learning-starts", "40",
+            "--ddpg.batch-size", "16", "--ddpg.iteration-steps", "40", "--hidden-sizes", "16", "--eval-episodes", "0",
+            "--save-dir", str(out), "--no-progress", "--no-tensorboard"]
+    assert main(argv + ["--num-env-steps", "80"]) == 0
+    assert main(["--resume", "--save-dir", str(out), "--num-env-steps", "160", "--no-progress"]) == 0
+    with open(out / "progress.csv", newline="") as f:
+        assert int(list(csv.DictReader(f))[-1]["env_steps"]) >= 160
+
+
 def test_nan_action_and_blow_up_reset(bar_env):
     env = bar_env
     env.reset(seed=1)
