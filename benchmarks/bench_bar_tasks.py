@@ -18,10 +18,32 @@ import numpy as np
 from calibration import describe as describe_cpu
 
 
+def play(env, policy, pose: int, args) -> float:
+    """Play ``args.episodes`` deterministic episodes from start pose ``pose`` (8: the handstand), print their row and
+    return the mean per-step reward as a fraction of the maximum."""
+    unwrapped = env.unwrapped
+    obs, _ = env.reset(seed=args.seed + pose, options={"pose": pose})
+    reward_sum, above, worst = np.zeros(args.episodes), np.zeros(args.episodes), 0.0
+    for _ in range(unwrapped.config.episode_length):
+        obs, reward, terminated, truncated, info = env.step(policy(obs))
+        reward_sum += reward
+        above += info["com_height"] > 0
+        worst = max(worst, float(np.max(info["grip_error"])))
+        if terminated.any():
+            print(f"     pose {pose}: {int(terminated.sum())} episode(s) blew up")
+    steps = unwrapped.config.episode_length
+    fraction = reward_sum.mean() / steps / unwrapped.max_step_reward
+    angle = np.degrees(unwrapped.start_angles[pose]) if pose < len(unwrapped.start_angles) else 180.0
+    print(f"{pose:4d} {angle:8.0f}° {100 * fraction:17.1f}% {100 * above.mean() / steps:13.1f}% {1000 * worst:14.2f}")
+    return fraction
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--load-dir", required=True, nargs="+", help="run directories (final.pt, else latest.pt)")
     ap.add_argument("--episodes", type=int, default=5, help="test episodes per start pose (the thesis: 5)")
+    ap.add_argument("--handstand", action="store_true",
+                    help="also play episodes from the handstand on top (pose 8; not part of the goal)")
     ap.add_argument("--seed", type=int, default=20_000, help="seed of the resets (training uses 1, 10001)")
     args = ap.parse_args()
 
@@ -42,24 +64,11 @@ def main():
             if rows else "no progress.csv"
         print(f"\n{path} ({trained})")
         print(f"{'pose':>4} {'COM angle':>9} {'step reward / max':>18} {'COM above bar':>14} {'worst grip mm':>14}")
-        fractions = []
-        for pose in range(len(env.unwrapped.start_poses)):
-            obs, _ = env.reset(seed=args.seed + pose, options={"pose": pose})
-            reward_sum, above, worst = np.zeros(args.episodes), np.zeros(args.episodes), 0.0
-            for _ in range(env.unwrapped.config.episode_length):
-                obs, reward, terminated, truncated, info = env.step(policy(obs))
-                reward_sum += reward
-                above += info["com_height"] > 0
-                worst = max(worst, float(np.max(info["grip_error"])))
-                if terminated.any():
-                    print(f"     pose {pose}: {int(terminated.sum())} episode(s) blew up")
-            steps = env.unwrapped.config.episode_length
-            fraction = reward_sum.mean() / steps / env.unwrapped.max_step_reward
-            fractions.append(fraction)
-            print(f"{pose:4d} {np.degrees(env.unwrapped.start_angles[pose]):8.0f}° {100 * fraction:17.1f}% "
-                  f"{100 * above.mean() / steps:13.1f}% {1000 * worst:14.2f}")
+        fractions = [play(env, policy, pose, args) for pose in range(len(env.unwrapped.start_poses))]
         print(f" all {'':9} {100 * np.mean(fractions):17.1f}%  (goal >= 80 %; max per-step reward "
               f"{env.unwrapped.max_step_reward:.2f})")
+        if args.handstand:
+            play(env, policy, len(env.unwrapped.start_poses), args)
         env.close()
     print(describe_cpu())
 

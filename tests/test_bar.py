@@ -345,12 +345,12 @@ def test_env_contract(bar_env):
         assert (reward <= env.max_step_reward + 1e-6).all()
     assert truncated.all() and "final_obs" in info
     with pytest.raises(ValueError, match="pose"):
-        env.reset(options={"pose": 8})
+        env.reset(options={"pose": 9})
 
 
 def test_handstand_starts(bar_env):
     """``top_start_fraction``: that share of the random starts is the handstand (pose 8) at rest, the reward's
-    maximum; the pose option and evaluation leave it out."""
+    maximum; the pose option overrides it (and can ask for pose 8), evaluation leaves it out."""
     from taichi_swim.train.evaluation import evaluation_env_kwargs
     env, config = bar_env, bar_env.config
     try:
@@ -362,6 +362,9 @@ def test_handstand_starts(bar_env):
         assert reward[0] == pytest.approx(env.max_step_reward, rel=2e-3)
         env.reset(seed=2, options={"pose": 3})
         assert env.episode_pose.tolist() == [3]
+        env.config = config
+        env.reset(seed=2, options={"pose": 8})
+        np.testing.assert_allclose(env.state.q.numpy()[0], load_poses()["handstand_q"], atol=1e-6)
         env.config = dataclasses.replace(config, top_start_fraction=0.5)
         poses = []
         for seed in range(40):

@@ -171,8 +171,8 @@ class BarVectorEnv(SwimVectorEnv):
 
     Episodes end by time-out (``truncated``) unless the simulation blows up (non-finite, too fast, or a hand
     5 cm off the bar): that env is reset, flagged (``info["blown_up"]``, ``terminated``) and gets zeros.
-    ``reset(options={"pose": k})`` starts every env from start pose k (0..7; 0 is hanging), else poses are drawn
-    at random (``random_start``; a share ``top_start_fraction`` of them the handstand, pose 8) or hanging. Autoreset is same-step, as the pool's.
+    ``reset(options={"pose": k})`` starts every env from start pose k (0..7; 0 is hanging; 8 the handstand), else
+    poses 0..7 are drawn at random (``random_start``; a share ``top_start_fraction`` of them pose 8) or hanging. Autoreset is same-step, as the pool's.
     """
 
     metadata = {"render_modes": ["rgb_array"], "autoreset_mode": gym.vector.AutoresetMode.SAME_STEP,
@@ -233,8 +233,8 @@ class BarVectorEnv(SwimVectorEnv):
             self._pose_option = None
 
     def _check_pose(self, pose):
-        if pose is not None and not (isinstance(pose, (int, np.integer)) and 0 <= pose < len(self.start_poses)):
-            raise ValueError(f"reset option 'pose' must be an int in 0..{len(self.start_poses) - 1}, got {pose!r}")
+        if pose is not None and not (isinstance(pose, (int, np.integer)) and 0 <= pose < len(self._reset_poses)):
+            raise ValueError(f"reset option 'pose' must be an int in 0..{len(self._reset_poses) - 1}, got {pose!r}")
         return pose
 
     def _reset_envs(self, envs: np.ndarray) -> None:
