@@ -434,6 +434,24 @@ def test_reward_gradient_through_the_grips_matches_finite_differences(bar_env):
     check_directional(loss, [actions], ["total_reward"], rng)
 
 
+def test_diff_state_restarts_a_rollout(bar_env):
+    """Assigning a saved ``diff_state`` goes on from it: the same actions give the same rewards again (what
+    ``bench_bar_mpc.py`` plans with); a state of another shape is refused by name."""
+    env = bar_env
+    rng = np.random.default_rng(7)
+    actions = torch.tensor(rng.uniform(-1, 1, (6, 1, env.nj)), dtype=torch.float32)
+    env.diff_reset(seed=4, options={"pose": 5})
+    saved = env.diff_state.detach()
+    first = [env.diff_step(a)[1] for a in actions]
+    env.diff_state = saved.clone()
+    again = [env.diff_step(a)[1] for a in actions]
+    np.testing.assert_array_equal(torch.stack(first).detach().numpy(), torch.stack(again).detach().numpy())
+    assert float(torch.stack(first).std()) > 0.01                  # the steps moved the body
+    wrong = dataclasses.replace(saved, q=torch.cat([saved.q, saved.q]))
+    with pytest.raises(ValueError, match="State.q has shape"):
+        env.diff_state = wrong
+
+
 def test_render_frame_shows_body_and_bar(bar_env):
     """The offscreen frame (side-on to the bar) changes when the bar or the body is left out of the scene."""
     import dataclasses as dc

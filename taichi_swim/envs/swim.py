@@ -503,6 +503,22 @@ class SwimVectorEnv(VectorEnv):
         self._dtargets = torch.zeros(self.num_envs, self.nj, dtype=self._stepper.dtype)
         return obs.float()
 
+    @property
+    def diff_state(self) -> State:
+        """The differentiable rollout's current ``State`` (after ``diff_reset``, advanced by ``diff_step``). Assign a
+        state of this env (e.g. an earlier one's ``detach()``) to go on from it, as model-predictive control does;
+        the elapsed steps (``elapsed``) and, under position control, the targets are left as they are."""
+        if getattr(self, "_dstate", None) is None:
+            raise RuntimeError("call diff_reset() before reading diff_state")
+        return self._dstate
+
+    @diff_state.setter
+    def diff_state(self, state: State) -> None:
+        if getattr(self, "_dstate", None) is None:
+            raise RuntimeError("call diff_reset() before setting diff_state")
+        state.check(self._diff_sim)
+        self._dstate = state
+
     def detach(self) -> None:
         """Cut the gradient tape at the current differentiable state (truncation between windows)."""
         self._dstate = self._dstate.detach()
