@@ -50,7 +50,7 @@ def test_cli_defaults_write_all_outputs(tmp_path, capsys):
     assert payload["algo"] == "hybrid" and payload["global_step"] == 512
     config = payload["config"]
     assert config["run"]["num_envs"] == 8 and config["run"]["algo"] == "hybrid"
-    assert set(config) == {"run", "ppo", "shac", "hybrid", "ddpg", "a2c", "sac"} and config["hybrid"]["pretrain_steps"] == 256
+    assert set(config) == {"run", "ppo", "shac", "hybrid", "ddpg", "a2c"} and config["hybrid"]["pretrain_steps"] == 256
     assert config["ppo"]["num_envs"] == config["shac"]["num_envs"] == 8      # the run-wide setting, copied
 
     assert evaluate_main(["--load-dir", str(out), "--iter", "2", "--num-trajs", "3", "--non-det"]) == 0
@@ -174,8 +174,8 @@ def test_bad_settings_fail_before_running(tmp_path, capsys):
     bad = tmp_path / "bad.json"
     bad.write_text('{"ppo": {"num_steps": 8, "learning_rate": 1e-3}}')
     assert "error: config file" in (err := error(["--config", str(bad)])) and "unknown key 'ppo.learning_rate'" in err
-    bad.write_text('{"algo": "td3"}')
-    assert ("key 'algo' expects one of ['ppo', 'shac', 'hybrid', 'grad', 'ddpg', 'a2c', 'sac'], got 'td3'"
+    bad.write_text('{"algo": "sac"}')
+    assert ("key 'algo' expects one of ['ppo', 'shac', 'hybrid', 'grad', 'ddpg', 'a2c'], got 'sac'"
             in error(["--config", str(bad)]))
     toml = tmp_path / "bad.toml"
     toml.write_text('[ppo]\nnum-steps = "many"\n')

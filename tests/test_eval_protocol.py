@@ -26,8 +26,6 @@ TINY = {   # about 256 env steps of each algorithm on the point mass (8 envs; dd
     "ddpg": ["--num-envs", "4", "--ddpg.learning-starts", "64", "--ddpg.batch-size", "16",
              "--ddpg.iteration-steps", "64", "--hidden-sizes", "16"],
     "a2c": ["--num-envs", "8", "--a2c.iteration-steps", "64"],
-    "sac": ["--num-envs", "4", "--sac.learning-starts", "64", "--sac.batch-size", "16", "--sac.gradient-steps", "1",
-            "--sac.iteration-steps", "64", "--hidden-sizes", "16"],
 }
 
 

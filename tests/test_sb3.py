@@ -1,4 +1,4 @@
-"""The Stable-Baselines3 trainers: the VecEnv adapter against SB3's own DummyVecEnv and VecCheckNan, DDPG, A2C and SAC
+"""The Stable-Baselines3 trainers: the VecEnv adapter against SB3's own DummyVecEnv and VecCheckNan, DDPG and A2C
 learning a toy task through ``python -m taichi_swim.train``, the exported networks, resume after SIGTERM."""
 import csv
 import json
@@ -151,10 +151,8 @@ class _InjectNaN(VecEnvWrapper):
     ("ddpg", ["--num-envs", "2", "--num-env-steps", "1500", "--ddpg.learning-starts", "200",
               "--ddpg.batch-size", "64", "--ddpg.iteration-steps", "500", "--no-use-linear-lr-decay"]),
     ("a2c", ["--num-envs", "8", "--num-env-steps", "12000", "--a2c.lr", "3e-3", "--a2c.iteration-steps", "2000"]),
-    ("sac", ["--num-envs", "2", "--num-env-steps", "1500", "--sac.learning-starts", "200", "--sac.batch-size", "64",
-             "--sac.gradient-steps", "1", "--sac.lr", "1e-3", "--sac.iteration-steps", "500", "--no-use-linear-lr-decay"]),
 ])
-def test_sb3_trainers_learn_the_point_mass(tmp_path, capsys, algo, args):
+def test_ddpg_and_a2c_learn_the_point_mass(tmp_path, capsys, algo, args):
     """Doing nothing scores about -6.7 (20 steps of -x^2, x uniform in [-1, 1]); random actions much less."""
     out = tmp_path / algo
     assert main(TOY + ["--algo", algo, "--save-dir", str(out), "--eval-episodes", "16", "--checkpoint-every", "1"]
@@ -169,7 +167,7 @@ def test_sb3_trainers_learn_the_point_mass(tmp_path, capsys, algo, args):
         rows = list(csv.DictReader(f))
     assert rows[-1]["algo"] == algo and int(rows[-1]["env_steps"]) >= int(args[args.index("--num-env-steps") + 1])
     assert {"episode_return", "fps", "nonfinite_transitions"} <= set(rows[-1])
-    assert ("value_loss" if algo == "a2c" else "critic_loss") in rows[-1]
+    assert ("critic_loss" if algo == "ddpg" else "value_loss") in rows[-1]
     assert main(["--resume", "--save-dir", str(out), "--no-progress"]) == 0      # budget reached: nothing to do
     capsys.readouterr()
     num_envs = args[args.index("--num-envs") + 1]      # the final evaluation's env: 16 episodes, seed 1 + 10000

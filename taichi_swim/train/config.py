@@ -2,7 +2,7 @@
 
 ``TrainConfig`` holds the sections ``run`` (run-wide: algorithm, env, env count, budget, seed, networks, output,
 evaluation protocol), ``ppo`` (``PPOConfig``), ``shac`` (``SHACConfig``), ``hybrid`` (``HybridConfig``), ``ddpg``
-(``DDPGConfig``), ``a2c`` (``A2CConfig``) and ``sac`` (``SACConfig``). tyro turns every field into a flag whose help is the field's docstring:
+(``DDPGConfig``) and ``a2c`` (``A2CConfig``). tyro turns every field into a flag whose help is the field's docstring:
 run-wide ones are plain (``--env-name``, ``--seed``), the others carry their section (``--ppo.clip-param``,
 ``--shac.horizon``, ``--hybrid.pretrain-steps``, ``--ddpg.buffer-size``, ``--a2c.n-steps``). The course assignment's PPO
 flags are aliases: ``--num-processes`` (``--num-envs``), ``--num-steps``, ``--lr``, ``--entropy-coef``,
@@ -38,11 +38,10 @@ from .a2c import A2CConfig
 from .ddpg import DDPGConfig
 from .hybrid import HybridConfig
 from .ppo import PPOConfig, require
-from .sac import SACConfig
 from .shac import SHACConfig
 
 DEFAULT_ENV = "taichi_swim/HumanoidFloat-v0"
-ALGOS = ("ppo", "shac", "hybrid", "ddpg", "a2c", "sac")
+ALGOS = ("ppo", "shac", "hybrid", "ddpg", "a2c")
 ALGO_ALIASES = {"grad": "shac"}
 CONTROL_MODES = {1: "torque", 0: "position"}         # --using-torque-ctrl 1|0
 # the course handout's id of the float task
@@ -56,7 +55,7 @@ RUN_WIDE = ("num_envs", "num_env_steps", "seed", "use_linear_lr_decay", "hidden_
 # development machine, and past 90 % head-up (benchmarks/bench_main_job.py).
 DEFAULT_ENV_STEPS = {"ppo": PPOConfig.num_env_steps, "hybrid": 1_800_000,
                      "shac": SHACConfig.num_env_steps, "ddpg": DDPGConfig.num_env_steps,
-                     "a2c": A2CConfig.num_env_steps, "sac": SACConfig.num_env_steps}
+                     "a2c": A2CConfig.num_env_steps}
 # (env, algo) pairs whose task needs a longer run: swimming forward at 0.59 m/s took the hybrid 8M env steps in 25 min
 # (docs/experiments/swim_forward.md)
 ENV_STEPS_BY_ENV = {("taichi_swim/HumanoidSwimForward-v0", "hybrid"): 8_000_000}
@@ -86,16 +85,16 @@ def _alias(*flags: str):
 class RunConfig:
     """Run-wide settings: what to train on, for how long, and where the outputs go."""
 
-    algo: Literal["ppo", "shac", "hybrid", "grad", "ddpg", "a2c", "sac"] = "hybrid"
-    """ppo, shac (policy gradients through the differentiable simulator; grad: same), hybrid (shac, then ppo), ddpg,
-    a2c or sac (Stable-Baselines3's)"""
+    algo: Literal["ppo", "shac", "hybrid", "grad", "ddpg", "a2c"] = "hybrid"
+    """ppo, shac (policy gradients through the differentiable simulator; grad: same), hybrid (shac, then ppo), ddpg
+    or a2c (Stable-Baselines3's)"""
     env_name: str = DEFAULT_ENV
     """gymnasium id of the task ('module:Id' imports module first)"""
     num_envs: Annotated[int, _alias("--num-processes")] = 64
     """number of parallel envs (of the hybrid's ppo phase; its shac phase: --hybrid.pretrain-num-envs)"""
     num_env_steps: int | None = None
     """env steps of the whole run, all envs together (unset: 1800000 for hybrid, 8000000 for hybrid on
-    HumanoidSwimForward, 2500000 for ppo and a2c, 1000000 for shac, ddpg and sac)"""
+    HumanoidSwimForward, 2500000 for ppo and a2c, 1000000 for shac and ddpg)"""
     seed: int = 1
     """seed of torch and of the env resets (the final evaluation resets with seed + 10000)"""
     use_linear_lr_decay: bool = True
@@ -242,29 +241,17 @@ class A2CSettings(A2CConfig):
     activation: tyro.conf.Suppress[str] = A2CConfig.activation
 
 
-@dataclass
-class SACSettings(SACConfig):
-    """SAC hyperparameters (Stable-Baselines3's SAC)."""
-
-    num_envs: tyro.conf.Suppress[int] = SACConfig.num_envs
-    num_env_steps: tyro.conf.Suppress[int] = SACConfig.num_env_steps
-    seed: tyro.conf.Suppress[int] = SACConfig.seed
-    use_linear_lr_decay: tyro.conf.Suppress[bool] = SACConfig.use_linear_lr_decay
-    hidden_sizes: tyro.conf.Suppress[tuple[int, ...]] = SACConfig.hidden_sizes
-    activation: tyro.conf.Suppress[str] = SACConfig.activation
-
-
 SECTIONS = {"run": RunConfig, "ppo": PPOSettings, "shac": SHACSettings, "hybrid": HybridConfig,
-            "ddpg": DDPGSettings, "a2c": A2CSettings, "sac": SACSettings}
-TRAINER_SECTIONS = ("ppo", "shac", "ddpg", "a2c", "sac")     # the sections the RUN_WIDE settings are copied into
+            "ddpg": DDPGSettings, "a2c": A2CSettings}
+TRAINER_SECTIONS = ("ppo", "shac", "ddpg", "a2c")     # the sections the RUN_WIDE settings are copied into
 
 
 @dataclass
 class TrainConfig:
-    """Train a swimming policy with PPO, SHAC, SHAC-then-PPO (hybrid), DDPG, A2C or SAC."""
+    """Train a swimming policy with PPO, SHAC, SHAC-then-PPO (hybrid), DDPG or A2C."""
 
     config: str | None = None
-    """JSON or TOML file of settings: run-wide ones at the top, others in ppo, shac, hybrid, ddpg, a2c, sac tables"""
+    """JSON or TOML file of settings: run-wide ones at the top, others in ppo, shac, hybrid, ddpg, a2c tables"""
     preset: Literal["thesis"] | None = None
     """named settings under the file and the flags; thesis: the thesis's evaluation protocol (a test round of 5
     episodes every 25 training episodes) and, for ddpg and a2c, its trainer settings"""
@@ -276,7 +263,6 @@ class TrainConfig:
     hybrid: HybridConfig = field(default_factory=HybridConfig)
     ddpg: DDPGSettings = field(default_factory=DDPGSettings)
     a2c: A2CSettings = field(default_factory=A2CSettings)
-    sac: SACSettings = field(default_factory=SACSettings)
 
     def sections(self) -> dict[str, dict]:
         """``{section: dataclasses.asdict(section)}``: what checkpoints store as ``config``."""
@@ -371,7 +357,7 @@ def apply(cfg: TrainConfig, values: dict[str, dict], where: str, check_run_wide:
 
 def read_config_file(path) -> dict[str, dict]:
     """``{section: {key: value}}`` of a JSON or TOML file (dashes in keys read as underscores); run-wide keys at the
-    top level or in a ``run`` table, the others in ``ppo``, ``shac``, ``hybrid``, ``ddpg``, ``a2c`` and ``sac`` tables."""
+    top level or in a ``run`` table, the others in ``ppo``, ``shac``, ``hybrid``, ``ddpg`` and ``a2c`` tables."""
     path = Path(path)
     where = f"config file {path}"
     try:

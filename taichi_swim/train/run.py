@@ -32,7 +32,6 @@ from .a2c import A2C
 from .checkpoint import CheckpointError, CheckpointManager, load_networks, set_rng_state
 from .config import ConfigError, TrainConfig, init_taichi, parse_args
 from .ddpg import DDPG
-from .sac import SAC
 from .eval_protocol import EvalProtocol, TestRounds
 from .hybrid import Hybrid
 from .logging_utils import RunLogger
@@ -66,16 +65,13 @@ def record_test_round(env_id: str, env_kwargs: dict):
     return record
 
 
-SB3_TRAINERS = {"ddpg": DDPG, "a2c": A2C, "sac": SAC}
-
-
 def build_trainer(cfg: TrainConfig, env):
-    """``PPO``, ``SHAC``, ``Hybrid``, ``DDPG``, ``A2C`` or ``SAC`` for ``cfg.run.algo``; ``ConfigError`` if
-    shac/hybrid get a plain env, or ddpg/a2c/sac one that Stable-Baselines3 cannot train on."""
+    """``PPO``, ``SHAC``, ``Hybrid``, ``DDPG`` or ``A2C`` for ``cfg.run.algo``; ``ConfigError`` if shac/hybrid get
+    a plain env, or ddpg/a2c one that Stable-Baselines3 cannot train on."""
     algo = cfg.run.algo
-    if algo in SB3_TRAINERS:
+    if algo in ("ddpg", "a2c"):
         try:
-            return SB3_TRAINERS[algo](env, getattr(cfg, algo))
+            return (DDPG if algo == "ddpg" else A2C)(env, getattr(cfg, algo))
         except ValueError as exc:
             raise ConfigError(f"algo {algo!r} on {cfg.run.env_name!r}: {exc}") from exc
     if algo in ("shac", "hybrid") and not hasattr(env.unwrapped, "run_async"):   # env workers are differentiable
