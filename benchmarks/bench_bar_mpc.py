@@ -10,7 +10,7 @@ model known and a planner free to think between steps, against what the trained 
 that fraction, the share of steps with the centre of mass above the bar, the first step with the COM above the
 bar, and the time taken; a CPU calibration is printed beside the times.
 
-    python benchmarks/bench_bar_mpc.py [--poses 0 4 8] [--window 60] [--commit 15] [--iterations 20] [--lr 0.1]
+    python benchmarks/bench_bar_mpc.py [--poses 0 4 8] [--window 80] [--commit 10] [--iterations 20] [--lr 0.1]
 """
 import argparse
 import time
@@ -78,8 +78,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--poses", type=int, nargs="+", default=list(range(9)),
                     help="start poses (0..7 the thesis's, 0 hanging; 8 the handstand)")
-    ap.add_argument("--window", type=int, default=60, help="control steps optimised ahead (60 = 0.9 s)")
-    ap.add_argument("--commit", type=int, default=15, help="control steps played from each plan")
+    ap.add_argument("--window", type=int, default=80, help="control steps optimised ahead (80 = 1.2 s)")
+    ap.add_argument("--commit", type=int, default=10, help="control steps played from each plan")
     ap.add_argument("--iterations", type=int, default=20, help="Adam steps per plan")
     ap.add_argument("--lr", type=float, default=0.1, help="Adam learning rate on theta")
     ap.add_argument("--verbose", action="store_true", help="print each plan's running means")
