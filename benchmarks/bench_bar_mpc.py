@@ -1,14 +1,15 @@
 """What the high bar's reward allows, found by the simulator's gradient: model-predictive control of the torques.
 
-No policy and no learning: from a start pose, the torque sequence of the next ``--window`` control steps,
-``actions = tanh(theta)`` (window, 1, 17), takes ``--iterations`` Adam steps on minus the window's summed reward
-(thesis eq. 3.1) through ``env.diff_step`` (float32, the gradient clipped to norm 10); the first ``--commit`` steps
-of it are then played, the window shifts by that much (warm-started from the rest of the old one) and the loop
-goes on until the episode's 500 control steps are played. The played episode's mean per-step reward as a fraction
-of the maximum is the goal's measure (``bench_bar_tasks.py``): what one deterministic start reaches with the
-model known and a planner free to think between steps, against what the trained policies reach. Per pose it prints
-that fraction, the share of steps with the centre of mass above the bar, the first step with the COM above the
-bar, and the time taken; a CPU calibration is printed beside the times.
+No policy and no learning: from each start pose (one env per pose, all planned together), the torque sequence of
+the next ``--window`` control steps, ``actions = tanh(theta)`` (window, poses, 17), takes ``--iterations`` Adam
+steps on minus the window's summed reward (thesis eq. 3.1) through ``env.diff_step`` (float32, each env's gradient
+clipped to norm 10); the first ``--commit`` steps of it are then played, the window shifts by that much
+(warm-started from the rest of the old one) and the loop goes on until the episode's 500 control steps are played.
+The played episode's mean per-step reward as a fraction of the maximum is the goal's measure
+(``bench_bar_tasks.py``): what one deterministic start reaches with the model known and a planner free to think
+between steps, against what the trained policies reach. Per pose it prints that fraction, the share of steps with
+the centre of mass above the bar and the first step with the COM above the bar; the total time and a CPU
+calibration are printed beside them.
 
     python benchmarks/bench_bar_mpc.py [--poses 0 4 8] [--window 80] [--commit 10] [--iterations 20] [--lr 0.1]
 """
