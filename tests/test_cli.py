@@ -3,6 +3,7 @@ import csv
 import os
 import shutil
 import signal
+import time
 
 import numpy as np
 import pytest
@@ -116,13 +117,16 @@ def test_sigterm_stops_at_the_iteration_end_with_a_checkpoint_and_resume_continu
     assert load_checkpoint(out / "final.pt")["global_step"] == 768
 
 
-def test_a_second_signal_stops_at_once_and_an_ignored_sigint_stays_ignored():
+def test_a_second_signal_stops_at_once_and_an_ignored_sigint_stays_ignored(monkeypatch):
     # Python's own SIGINT handler first: a test process started as a shell's background job inherits SIGINT ignored
     previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    monkeypatch.setattr(StopRequest, "REPEAT_WINDOW", 0.2)
     try:
         with StopRequest() as stop:
             os.kill(os.getpid(), signal.SIGINT)
             assert stop.signum == signal.SIGINT
+            os.kill(os.getpid(), signal.SIGINT)      # the same request again at once (timeout -s INT's echo): ignored
+            time.sleep(0.3)
             with pytest.raises(KeyboardInterrupt):
                 os.kill(os.getpid(), signal.SIGINT)
         signal.signal(signal.SIGINT, signal.SIG_IGN)

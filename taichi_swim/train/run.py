@@ -19,6 +19,7 @@ import random
 import signal
 import sys
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -95,12 +96,17 @@ def build_trainer(cfg: TrainConfig, env):
 class StopRequest:
     """Context manager turning SIGINT and SIGTERM into a request to stop at the end of the current iteration.
 
-    ``signum`` is the first signal received (None before); a second one raises ``KeyboardInterrupt`` at once.
-    Installed only in the main thread; a SIGINT that is ignored on entry (a shell's background job) stays ignored.
+    ``signum`` is the first signal received (None before); a second one raises ``KeyboardInterrupt`` at once, unless
+    it comes within ``REPEAT_WINDOW`` seconds of the first: that is the same request delivered twice (``timeout -s
+    INT`` signals the process and then its process group). Installed only in the main thread; a SIGINT that is
+    ignored on entry (a shell's background job) stays ignored.
     """
+
+    REPEAT_WINDOW = 1.0
 
     def __init__(self):
         self.signum = None
+        self._first = 0.0
         self._previous = {}
 
     def __enter__(self):
@@ -113,8 +119,10 @@ class StopRequest:
 
     def _handle(self, signum, _frame):
         if self.signum is not None:
+            if time.monotonic() - self._first < self.REPEAT_WINDOW:
+                return
             raise KeyboardInterrupt
-        self.signum = signum
+        self.signum, self._first = signum, time.monotonic()
         print(f"\n{signal.Signals(signum).name}: stopping at the end of this iteration with a checkpoint "
               "(send it again to stop at once)", file=sys.stderr, flush=True)
 
