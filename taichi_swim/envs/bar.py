@@ -172,7 +172,8 @@ class BarVectorEnv(SwimVectorEnv):
     Episodes end by time-out (``truncated``) unless the simulation blows up (non-finite, too fast, or a hand
     5 cm off the bar): that env is reset, flagged (``info["blown_up"]``, ``terminated``) and gets zeros.
     ``reset(options={"pose": k})`` starts every env from start pose k (0..7; 0 is hanging; 8 the handstand), else
-    poses 0..7 are drawn at random (``random_start``; a share ``top_start_fraction`` of them pose 8) or hanging. Autoreset is same-step, as the pool's.
+    poses 0..7 are drawn at random (``random_start``; a share ``top_start_fraction`` of them pose 8) or hanging.
+    Autoreset is same-step, as the pool's.
     """
 
     metadata = {"render_modes": ["rgb_array"], "autoreset_mode": gym.vector.AutoresetMode.SAME_STEP,

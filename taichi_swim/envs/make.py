@@ -45,15 +45,11 @@ def _taichi_swim_classes(env_id: str):
     return spec, SwimConfig, SwimVectorEnv
 
 
-def check_env_kwargs(env_id: str, kwargs: dict | None) -> None:
-    """For a taichi_swim env: ``ValueError`` naming the first unknown or invalid constructor kwarg (the checks of
-    its config's ``validate``), without building the env, so that bad ``--env-options`` fail before any worker
-    starts. Other envs' kwargs are left to their constructors."""
-    _task_config(env_id, kwargs)
-
-
-def _task_config(env_id: str, kwargs: dict | None):
-    """The checked task config (``SwimConfig`` or ``BarConfig``) of a taichi_swim env id with ``kwargs``, else None."""
+def check_env_kwargs(env_id: str, kwargs: dict | None):
+    """For a taichi_swim env: its task config (``SwimConfig`` or ``BarConfig``) with ``kwargs``, checked by its
+    ``validate``, without building the env, so that bad ``--env-options`` fail before any worker starts
+    (``ValueError`` naming the first unknown or invalid kwarg). None for other envs, whose kwargs are left to their
+    constructors."""
     import dataclasses
     import inspect
 
@@ -81,7 +77,7 @@ def _task_config(env_id: str, kwargs: dict | None):
 def space_sizes(env_id: str, kwargs: dict | None) -> tuple[int, int] | None:
     """(observation size, action size) of a taichi_swim env with these kwargs, worked out without building it
     (no Taichi, no worker); None for other envs. The kwargs are checked first (``check_env_kwargs``)."""
-    config = _task_config(env_id, kwargs)
+    config = check_env_kwargs(env_id, kwargs)
     if config is None:
         return None
     from .bar import BarConfig, bar_model, bar_observation_layout
