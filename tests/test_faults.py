@@ -376,7 +376,9 @@ def test_kill_9_during_training_then_resume_loses_nothing_before_the_checkpoint(
     # the resumed run's numbers beside an uninterrupted one's
     assert uninterrupted.wait(timeout=600) == 0, uninterrupted.stderr.read()
     for name, d in (("resumed", out), ("uninterrupted", whole)):
-        last = _csv_rows(d / "progress.csv")[-1]
+        # an iteration in which no episode ended logs NaN, as documented; after a resume that depends on the kill
+        last = [r for r in _csv_rows(d / "progress.csv") if int(r["episodes"]) > 0][-1]
+        assert int(last["env_steps"]) > killed_at
         evaluation = [line for line in (d / "console_output.log").read_text().splitlines()
                       if "deterministic evaluation" in line][-1]
         print(f"{name}: last training episode return {float(last['episode_return']):.3f}, {evaluation}")
