@@ -492,3 +492,54 @@ def test_the_thesis_trainers_run_on_the_bar(algo):
         assert all(bool(torch.isfinite(p).all()) for p in trainer.actor.parameters())
     finally:
         env.close()
+
+
+def test_balance_controller_holds_the_handstand_that_falls_without_it():
+    """The LQR of ``envs.bar_balance``: its handstand is an equilibrium (COM above the bar, hands at the grips, the
+    holding torques within the motors' range), its linear model predicts a nonlinear control step from a small
+    offset on the grips' manifold, and its feedback holds a slowly turning handstand for 3 s where the holding
+    torques alone let it fall."""
+    from taichi_swim.envs.bar import BarVectorEnv, com_angle
+    from taichi_swim.envs.bar_balance import BalanceController, _grip_points, _Stepper, from_tangent
+    from taichi_swim.kernels.state import place
+
+    c = BalanceController()
+    env = BarVectorEnv(2, random_start=False)
+    try:
+        angle, _ = com_angle(env.model_spec, c.q0, env.bar_centre.numpy())
+        assert abs(abs(angle) - np.pi) < 1e-9
+        assert np.abs(_grip_points(env, c.q0) - env.grip_anchor.numpy().ravel()).max() < 1e-6
+        assert c.residual < 1e-6 and np.abs(c.a0).max() < 1 and c.equilibrium_reward > 0.99 * env.max_step_reward
+
+        rng = np.random.default_rng(0)
+        k = c.basis.shape[1]
+        z, da = 1e-4 * rng.standard_normal(2 * k), 1e-3 * rng.standard_normal(env.nj)
+        x = np.concatenate([c.basis @ z[:k], c.basis @ z[k:]])[None]
+        stepper = _Stepper(BarConfig(), 1)
+        try:
+            nxt = c.reduced(*stepper(*from_tangent(x, c.q0), (c.a0 + da)[None]))[0]
+        finally:
+            stepper.close()
+        predicted = c.A @ z + c.B @ da
+        assert np.linalg.norm(nxt - predicted) < 1e-2 * np.linalg.norm(predicted)
+
+        # both envs turning about the bar at 0.01 rad/s: env 0 under the feedback, env 1 under the holding torques
+        env.reset(seed=0, options={"pose": 8})
+        omega = np.array([0.0, 0.01, 0.0])
+        R0 = _quat_mat(c.q0[3:7])
+        env.state.q[:] = torch.as_tensor(c.q0)
+        env.state.qd[:] = 0.0
+        env.state.qd[:, :3] = torch.as_tensor(np.cross(omega, c.q0[:3] - env.bar_centre.numpy()))
+        env.state.qd[:, 3:6] = torch.as_tensor(R0.T @ omega)
+        place(env.sim, env.state)
+        start_value = c.value(env.state.q.numpy()[:1], env.state.qd.numpy()[:1])[0]
+        lowest = np.full(2, np.inf)
+        for _ in range(200):
+            actions = np.stack([c(env.state.q.numpy()[:1], env.state.qd.numpy()[:1])[0], c.a0])
+            _, reward, terminated, _, info = env.step(actions)
+            assert not terminated.any()
+            lowest = np.minimum(lowest, reward / env.max_step_reward)
+        assert lowest[0] > 0.97 and lowest[1] < 0.5
+        assert c.value(env.state.q.numpy()[:1], env.state.qd.numpy()[:1])[0] < 0.1 * start_value
+    finally:
+        env.close()

@@ -1,0 +1,116 @@
+"""Can the body hold a handstand on the bar? A linear-quadratic regulator from the simulator's own linearisation.
+
+``taichi_swim.envs.bar_balance.BalanceController`` finds a handstand equilibrium (every joint inside its range, the
+centre of mass straight above the bar), linearises one control step there by central differences on the grips'
+manifold and solves the Riccati equation. This script prints the equilibrium (its reward as a fraction of the
+maximum per-step reward, the torques that hold it, the residual), the linear model's stability with and without
+the feedback, then plays the controller in the env for a whole episode (500 control steps, 7.5 s):
+
+- from the handstand start pose (pose 8, at rest, with the env's joint-rate noise), ``--envs`` seeds;
+- pushed: from the equilibrium with the whole body turning about the bar at each ``--pushes`` rate [rad/s], to
+  find the largest swing it catches, and the cost-to-go z'Pz of those starts (``bench_bar_mpc.py --catch`` hands a
+  planned swing over to the controller below a threshold of it).
+
+Per case: the episode's mean per-step reward as a fraction of the maximum (the bar's goal: >= 80 % over the 8
+start poses), its lowest step, and whether the COM stayed above the bar. Time and a CPU calibration beside.
+
+    python benchmarks/bench_bar_lqr.py [--envs 8] [--pushes 0.01 0.02 0.05 0.1 0.5]
+"""
+import argparse
+import time
+
+import numpy as np
+
+from calibration import describe as describe_cpu
+
+
+def play(env, controller, q, qd) -> dict:
+    """One episode of the controller in ``env`` from states q (N, nq), qd (N, nv): per-step reward fractions (T, N)
+    and COM heights above the bar (T, N)."""
+    import torch
+    from taichi_swim.kernels.state import place
+    env.reset(seed=0, options={"pose": 8})
+    env.state.q[:] = torch.as_tensor(q, dtype=env.state.q.dtype)
+    env.state.qd[:] = torch.as_tensor(qd, dtype=env.state.qd.dtype)
+    place(env.sim, env.state)
+    fractions, com, blown = [], [], np.zeros(env.num_envs, dtype=bool)
+    for _ in range(env.config.episode_length):
+        _, reward, terminated, _, info = env.step(controller(env.state.q.numpy(), env.state.qd.numpy()))
+        fractions.append(reward / env.max_step_reward)
+        com.append(info["com_height"])
+        blown |= terminated
+    return {"fraction": np.array(fractions), "com": np.array(com), "blown_up": blown}
+
+
+def turning(controller, env, rates) -> tuple[np.ndarray, np.ndarray]:
+    """States at the equilibrium with the rigid body turning about the bar (y axis) at ``rates`` (N,) [rad/s]."""
+    from scipy.spatial.transform import Rotation
+    q0 = controller.q0
+    n = len(rates)
+    q, qd = np.repeat(q0[None], n, 0), np.zeros((n, env.model.nv))
+    omega = np.zeros((n, 3))
+    omega[:, 1] = rates
+    qd[:, :3] = np.cross(omega, q0[:3] - env.bar_centre.numpy())
+    qd[:, 3:6] = Rotation.from_quat(q0[3:7], scalar_first=True).inv().apply(omega)   # root frame
+    return q, qd
+
+
+def report(label: str, out: dict, value) -> None:
+    f, com = out["fraction"], out["com"]
+    for i in range(f.shape[1]):
+        held = "held" if (com[:, i] > 0).all() and not out["blown_up"][i] else "lost"
+        extra = f"   z'Pz at the start {value[i]:9.1f}" if value is not None else ""
+        print(f"{label(i):>24} {100 * f[:, i].mean():8.1f}% {100 * f[:, i].min():8.1f}%   {held}{extra}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--envs", type=int, default=8, help="episodes from the handstand start pose (one seed each)")
+    ap.add_argument("--pushes", type=float, nargs="+", default=[0.01, 0.02, 0.05, 0.1, 0.5],
+                    help="turning rates about the bar at the start [rad/s], each played both ways")
+    args = ap.parse_args()
+
+    import taichi_swim
+    taichi_swim.init(precision="float64", num_threads=1)   # the controller's linearisation needs it
+    from taichi_swim.envs.bar import BarVectorEnv
+    from taichi_swim.envs.bar_balance import BalanceController
+
+    print(describe_cpu())
+    t0 = time.perf_counter()
+    controller = BalanceController()
+    t_build = time.perf_counter() - t0
+    env = BarVectorEnv(args.envs, random_start=False)
+    print(f"controller built in {t_build:.1f} s (float64; compile included)")
+    print(f"equilibrium: reward {controller.equilibrium_reward:.3f} per step = "
+          f"{100 * controller.equilibrium_reward / env.max_step_reward:.1f} % of the maximum {env.max_step_reward:.3f}; "
+          f"largest holding action {np.abs(controller.a0).max():.3f} of the motor's maximum; "
+          f"residual joint rate after one step {controller.residual:.1e} rad/s")
+    open_loop = np.abs(np.linalg.eigvals(controller.A)).max()
+    closed = np.abs(np.linalg.eigvals(controller.A - controller.B @ controller.K)).max()
+    print(f"linear model per control step: largest |eigenvalue| {open_loop:.4f} open loop (unstable), "
+          f"{closed:.4f} with the feedback")
+    print(f"{'start':>24} {'mean':>9} {'lowest':>9}   (per-step reward / maximum over the 500-step episode)")
+
+    t0 = time.perf_counter()
+    env.reset(seed=1, options={"pose": 8})
+    starts = []
+    for seed in range(args.envs):      # the env's own handstand starts, one seed per env
+        env.reset(seed=seed, options={"pose": 8})
+        starts.append((env.state.q[seed].double().numpy().copy(), env.state.qd[seed].double().numpy().copy()))
+    q, qd = np.array([s[0] for s in starts]), np.array([s[1] for s in starts])
+    out = play(env, controller, q, qd)
+    report(lambda i: f"handstand pose, seed {i}", out, None)
+    means = out["fraction"].mean(0)
+    print(f"{'handstand pose, all':>24} {100 * means.mean():8.1f}%")
+
+    rates = np.concatenate([[r, -r] for r in args.pushes])
+    pushed = BarVectorEnv(len(rates), random_start=False)
+    q, qd = turning(controller, pushed, rates)
+    out = play(pushed, controller, q, qd)
+    report(lambda i: f"turning {rates[i]:+.2f} rad/s", out, controller.value(q, qd))
+    print(f"episodes played in {time.perf_counter() - t0:.1f} s")
+    print(describe_cpu())
+
+
+if __name__ == "__main__":
+    main()
