@@ -6,7 +6,7 @@ manifold and solves the Riccati equation. This script prints the equilibrium (it
 maximum per-step reward, the torques that hold it, the residual), the linear model's stability with and without
 the feedback, then plays the controller in the env for a whole episode (500 control steps, 7.5 s):
 
-- from the handstand start pose (pose 8, at rest, with the env's joint-rate noise), ``--envs`` seeds;
+- from the handstand start pose (pose 8, at rest, with the env's joint-rate noise), ``--envs`` episodes;
 - pushed: from the equilibrium with the whole body turning about the bar at each ``--pushes`` rate [rad/s], to
   find the largest swing it catches, and the cost-to-go z'Pz of those starts (``bench_bar_mpc.py --catch`` hands a
   planned swing over to the controller below a threshold of it).
@@ -65,7 +65,7 @@ def report(label: str, out: dict, value) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--envs", type=int, default=8, help="episodes from the handstand start pose (one seed each)")
+    ap.add_argument("--envs", type=int, default=8, help="episodes from the handstand start pose")
     ap.add_argument("--pushes", type=float, nargs="+", default=[0.01, 0.02, 0.05, 0.1, 0.5],
                     help="turning rates about the bar at the start [rad/s], each played both ways")
     args = ap.parse_args()
@@ -92,14 +92,10 @@ def main() -> None:
     print(f"{'start':>24} {'mean':>9} {'lowest':>9}   (per-step reward / maximum over the 500-step episode)")
 
     t0 = time.perf_counter()
-    env.reset(seed=1, options={"pose": 8})
-    starts = []
-    for seed in range(args.envs):      # the env's own handstand starts, one seed per env
-        env.reset(seed=seed, options={"pose": 8})
-        starts.append((env.state.q[seed].double().numpy().copy(), env.state.qd[seed].double().numpy().copy()))
-    q, qd = np.array([s[0] for s in starts]), np.array([s[1] for s in starts])
+    env.reset(seed=0, options={"pose": 8})      # the env's own handstand starts (joint-rate noise per env)
+    q, qd = env.state.q.numpy().copy(), env.state.qd.numpy().copy()
     out = play(env, controller, q, qd)
-    report(lambda i: f"handstand pose, seed {i}", out, None)
+    report(lambda i: f"handstand pose, env {i}", out, None)
     means = out["fraction"].mean(0)
     print(f"{'handstand pose, all':>24} {100 * means.mean():8.1f}%")
 

@@ -31,10 +31,6 @@ from .. import runtime
 from ..kernels.state import Control, State, place, step
 from .bar import BAR_HEIGHT, BarConfig, BarVectorEnv, com_angle, forward
 
-#: the arm joints (shoulders and elbows), whose angles close the loop through the bar with the root's pose
-ARM_JOINTS = slice(11, 17)
-
-
 def _rotation(quat_wxyz: np.ndarray) -> Rotation:
     return Rotation.from_quat(quat_wxyz, scalar_first=True)
 
@@ -95,6 +91,8 @@ def handstand_equilibrium(stepper: _Stepper, margin: float = 0.05, iterations: i
     handstand = env._reset_poses[-1]
     lower, upper = env.lower + margin, env.upper - margin
     joints = np.clip(handstand[7:], lower, upper)
+    # the shoulders and elbows close the loop through the bar with the root's pose
+    arm = np.array([k for k, name in enumerate(spec.dof_names) if "shoulder" in name or "elbow" in name])
     anchors = env.grip_anchor.numpy().ravel()
 
     def pose(v):   # v: root position (3), root rotation change (3, world), arm joints (6)
@@ -102,14 +100,14 @@ def handstand_equilibrium(stepper: _Stepper, margin: float = 0.05, iterations: i
         q[:3] = v[:3]
         q[3:7] = (Rotation.from_rotvec(v[3:6]) * _rotation(handstand[3:7])).as_quat(scalar_first=True)
         q[7:] = joints
-        q[7:][ARM_JOINTS] = v[6:]
+        q[7 + arm] = v[6:]
         return q
 
     def residual(v):   # grips closed (weighted), arms near the clipped handstand's
-        return np.concatenate([1e3 * (_grip_points(env, pose(v)) - anchors), v[6:] - joints[ARM_JOINTS]])
+        return np.concatenate([1e3 * (_grip_points(env, pose(v)) - anchors), v[6:] - joints[arm]])
 
-    v0 = np.concatenate([handstand[:3], np.zeros(3), joints[ARM_JOINTS]])
-    bounds = (np.r_[np.full(6, -np.inf), lower[ARM_JOINTS]], np.r_[np.full(6, np.inf), upper[ARM_JOINTS]])
+    v0 = np.concatenate([handstand[:3], np.zeros(3), joints[arm]])
+    bounds = (np.r_[np.full(6, -np.inf), lower[arm]], np.r_[np.full(6, np.inf), upper[arm]])
     q0 = pose(least_squares(residual, v0, bounds=bounds, xtol=1e-12, ftol=1e-12).x)
     for _ in range(3):   # turn about the bar (its axis is y) until the COM is straight above it
         _, com = com_angle(spec, q0, centre)
