@@ -14,8 +14,7 @@ root rotation, 17 joints) on a 17-dimensional manifold where both hands are at t
 
 ``controller(q, qd)`` gives the actions ``a0 - K z`` (clipped to [-1, 1]) of states (N, nq), (N, nv); ``value``
 their cost-to-go, small inside the region it recovers from. It is the bar's reference for what balancing takes:
-``benchmarks/bench_bar_lqr.py`` measures it, and ``benchmarks/bench_bar_mpc.py --catch`` hands a planned swing over to
-it.
+``benchmarks/bench_bar_lqr.py`` measures it.
 """
 from __future__ import annotations
 
@@ -213,6 +212,10 @@ class BalanceController:
         z = self.reduced(q, qd)
         return np.einsum("ni,ij,nj->n", z, self.P, z)
 
+    def unclipped(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        """(N, nj) the feedback's actions a0 - K z before the motors' bounds (|a| > 1 where the motors saturate)."""
+        return self.a0 - self.reduced(q, qd) @ self.K.T
+
     def __call__(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         """(N, nj) actions a0 - K z, clipped to [-1, 1]."""
-        return np.clip(self.a0 - self.reduced(q, qd) @ self.K.T, -1.0, 1.0)
+        return np.clip(self.unclipped(q, qd), -1.0, 1.0)
