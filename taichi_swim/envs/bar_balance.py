@@ -12,9 +12,9 @@ root rotation, 17 joints) on a 17-dimensional manifold where both hands are at t
    batched step, giving ``z' = A z + B (a - a0)`` in reduced coordinates z (34,);
 3. solves the discrete Riccati equation for the gain K and the cost-to-go z'Pz.
 
-``controller(q, qd)`` gives the actions ``a0 - K z`` (clipped to [-1, 1]) of states (N, nq), (N, nv); ``value``
-their cost-to-go, small inside the region it recovers from. It is the bar's reference for what balancing takes:
-``benchmarks/bench_bar_lqr.py`` measures it.
+``controller(q, qd)`` gives the actions ``a0 - K z`` of states (N, nq), (N, nv), clipped to [-1, 1] (``unclipped``:
+before the clip); ``value`` their cost-to-go, small inside the region it recovers from. It is the bar's reference for
+what balancing takes: ``benchmarks/bench_bar_lqr.py`` measures it.
 """
 from __future__ import annotations
 
@@ -29,6 +29,7 @@ from scipy.spatial.transform import Rotation
 from .. import runtime
 from ..kernels.state import Control, State, place, step
 from .bar import BAR_HEIGHT, BarConfig, BarVectorEnv, com_angle, forward
+
 
 def _rotation(quat_wxyz: np.ndarray) -> Rotation:
     return Rotation.from_quat(quat_wxyz, scalar_first=True)
