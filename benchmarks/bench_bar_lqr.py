@@ -74,11 +74,14 @@ def main() -> None:
     ap.add_argument("--envs", type=int, default=8, help="episodes from the handstand start pose")
     ap.add_argument("--pushes", type=float, nargs="+", default=[0.01, 0.02, 0.05, 0.1, 0.5],
                     help="turning rates about the bar at the start [rad/s], each played both ways")
-    ap.add_argument("--margin", type=float, default=0.05, help="the equilibrium's distance inside each joint range [rad]")
-    ap.add_argument("--weights", type=float, nargs=3, default=[1.0, 10.0, 1.0], metavar=("POSITION", "VELOCITY", "ACTION"),
-                    help="the LQR's cost weights")
-    ap.add_argument("--mass-scale", type=float, default=1.0, help="the body's masses x this (< 1: relatively stronger motors)")
-    ap.add_argument("--arm-gear", type=float, default=None, help="gear of the shoulder and elbow motors (default: the asset's, 100)")
+    ap.add_argument("--margin", type=float, default=0.05,
+                    help="the equilibrium's distance inside each joint range [rad]")
+    ap.add_argument("--weights", type=float, nargs=3, default=[1.0, 10.0, 1.0],
+                    metavar=("POSITION", "VELOCITY", "ACTION"), help="the LQR's cost weights")
+    ap.add_argument("--mass-scale", type=float, default=1.0,
+                    help="the body's masses x this (< 1: relatively stronger motors)")
+    ap.add_argument("--arm-gear", type=float, default=None,
+                    help="gear of the shoulder and elbow motors (default: the asset's, 100)")
     args = ap.parse_args()
 
     import taichi_swim

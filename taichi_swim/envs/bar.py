@@ -54,7 +54,7 @@ class BarConfig:
     arm_gear: float | None = None
     """gear of the shoulder and elbow motors (None: the asset's, 100)"""
     mass_scale: float = 1.0
-    """body weight scale"""
+    """the body's masses and inertias x this (the thesis lightened its humanoid for the random starts; 1: the file's)"""
     reset_noise_qd: float = 0.1
     """uniform noise on the joint velocities at reset [rad/s] (angles are not perturbed: the hands stay on the bar)"""
     invalid_action: str = "raise"
