@@ -47,19 +47,6 @@ def play(env, controller, q, qd) -> dict:
     return {"fraction": np.array(fractions), "com": np.array(com), "blown_up": blown, "demand": demand}
 
 
-def turning(controller, env, rates) -> tuple[np.ndarray, np.ndarray]:
-    """States at the equilibrium with the rigid body turning about the bar (y axis) at ``rates`` (N,) [rad/s]."""
-    from scipy.spatial.transform import Rotation
-    q0 = controller.q0
-    n = len(rates)
-    q, qd = np.repeat(q0[None], n, 0), np.zeros((n, env.model.nv))
-    omega = np.zeros((n, 3))
-    omega[:, 1] = rates
-    qd[:, :3] = np.cross(omega, q0[:3] - env.bar_centre.numpy())
-    qd[:, 3:6] = Rotation.from_quat(q0[3:7], scalar_first=True).inv().apply(omega)   # root frame
-    return q, qd
-
-
 def report(label: str, out: dict, value) -> None:
     f, com = out["fraction"], out["com"]
     for i in range(f.shape[1]):
@@ -117,7 +104,7 @@ def main() -> None:
 
     rates = np.concatenate([[r, -r] for r in args.pushes])
     pushed = BarVectorEnv(len(rates), config=config, random_start=False)
-    q, qd = turning(controller, pushed, rates)
+    q, qd = controller.turning(rates)
     out = play(pushed, controller, q, qd)
     report(lambda i: f"turning {rates[i]:+.2f} rad/s", out, controller.value(q, qd))
     print(f"episodes played in {time.perf_counter() - t0:.1f} s")

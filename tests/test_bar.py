@@ -525,13 +525,14 @@ def test_balance_controller_holds_the_handstand_that_falls_without_it():
 
         # both envs turning about the bar at 0.01 rad/s: env 0 under the feedback, env 1 under the holding torques
         env.reset(seed=0, options={"pose": 8})
-        omega = np.array([0.0, 0.01, 0.0])
-        R0 = _quat_mat(c.q0[3:7])
-        env.state.q[:] = torch.as_tensor(c.q0)
-        env.state.qd[:] = 0.0
-        env.state.qd[:, :3] = torch.as_tensor(np.cross(omega, c.q0[:3] - env.bar_centre.numpy()))
-        env.state.qd[:, 3:6] = torch.as_tensor(R0.T @ omega)
+        q, qd = c.turning([0.01, 0.01])
+        env.state.q[:] = torch.as_tensor(q)
+        env.state.qd[:] = torch.as_tensor(qd)
         place(env.sim, env.state)
+        # the turn is rigid: every body point moves as omega x (point - bar centre)
+        omega = np.array([0.0, 0.01, 0.0])
+        assert np.allclose(qd[0, :3], np.cross(omega, c.q0[:3] - env.bar_centre.numpy()), atol=1e-15)
+        assert np.allclose(_quat_mat(c.q0[3:7]) @ qd[0, 3:6], omega, atol=1e-15)
         start_value = c.value(env.state.q.numpy()[:1], env.state.qd.numpy()[:1])[0]
         lowest = np.full(2, np.inf)
         for _ in range(200):

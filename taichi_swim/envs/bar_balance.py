@@ -186,6 +186,7 @@ class BalanceController:
             self.basis = grip_tangent_basis(env, self.q0)
             self.A, self.B = linearise(stepper, self.q0, self.a0, self.basis, eps=1e-6)
             self.equilibrium_reward = self._reward(env, self.q0)
+            self.bar_centre = env.bar_centre.numpy().astype(np.float64)
         finally:
             stepper.close()
         k = self.basis.shape[1]
@@ -212,6 +213,17 @@ class BalanceController:
         """(N,) cost-to-go z'Pz of the states under this controller (the linear model's)."""
         z = self.reduced(q, qd)
         return np.einsum("ni,ij,nj->n", z, self.P, z)
+
+    def turning(self, rates) -> tuple[np.ndarray, np.ndarray]:
+        """States (q (N, nq), qd (N, nv)) at the equilibrium with the body turning rigidly about the bar (the y axis)
+        at ``rates`` (N,) [rad/s]."""
+        rates = np.asarray(rates, dtype=np.float64)
+        omega = np.zeros((len(rates), 3))
+        omega[:, 1] = rates
+        qd = np.zeros((len(rates), len(self.q0) - 1))
+        qd[:, :3] = np.cross(omega, self.q0[:3] - self.bar_centre)
+        qd[:, 3:6] = _rotation(self.q0[3:7]).inv().apply(omega)   # the root's angular velocity is in its own frame
+        return np.repeat(self.q0[None], len(rates), 0), qd
 
     def unclipped(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         """(N, nj) the feedback's actions a0 - K z before the motors' bounds (|a| > 1 where the motors saturate)."""
