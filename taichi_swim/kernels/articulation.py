@@ -193,6 +193,28 @@ def self_collision_pairs(spec: ModelSpec, bodies, radii, world_centres):
     return np.array(pairs, dtype=np.int32).reshape(-1, 2)
 
 
+def pair_groups(bodies, pairs):
+    """The sphere pairs sorted by their bodies, and the groups of pairs between the same two bodies: (pairs (np, 2),
+    each group's bodies (ng, 2), group g's pairs pairs[start[g]:start[g + 1]] (start: (ng + 1,)))."""
+    keys = np.array([tuple(sorted((bodies[i], bodies[j]))) for i, j in pairs], dtype=np.int64).reshape(-1, 2)
+    order = np.lexsort((keys[:, 1], keys[:, 0]))
+    pairs, keys = pairs[order], keys[order]
+    first = np.flatnonzero(np.r_[True, np.any(keys[1:] != keys[:-1], axis=1)]) if len(keys) else np.zeros(0, int)
+    return pairs, keys[first], np.r_[first, len(keys)]
+
+
+def bounding_spheres(nb: int, bodies, centres, radii):
+    """Per body a sphere (body frame centre (nb, 3), radius (nb,)) holding all its proxy spheres; radius 0 for a body
+    without any."""
+    pos, radius = np.zeros((nb, 3)), np.zeros(nb)
+    for b in range(nb):
+        own = bodies == b
+        if own.any():
+            pos[b] = centres[own].mean(axis=0)
+            radius[b] = np.max(np.linalg.norm(centres[own] - pos[b], axis=1) + radii[own])
+    return pos, radius
+
+
 @ti.data_oriented
 class Model:
     """Static model on the device: tree, inertias, joints, geoms, plus tunable parameters (fields)."""
@@ -283,7 +305,9 @@ class Model:
         world = reference_body_poses(spec)
         world_centres = np.array([world[0][b] + world[1][b] @ c for b, c in zip(bodies, centres)]).reshape(-1, 3)
         pairs = self_collision_pairs(spec, bodies, radii, world_centres)
-        self.num_spheres, self.num_pairs = len(bodies), len(pairs)
+        pairs, group_bodies, group_start = pair_groups(bodies, pairs)
+        bound_pos, bound_radius = bounding_spheres(spec.num_bodies, bodies, centres, radii)
+        self.num_spheres, self.num_pairs, self.num_groups = len(bodies), len(pairs), len(group_bodies)
         self.has_pairs = len(pairs) > 0 and self.params.self_collision
         self.sphere_body = ti.field(ti.i32, max(len(bodies), 1))
         self.sphere_pos = ti.Vector.field(3, real, max(len(bodies), 1))
@@ -293,8 +317,19 @@ class Model:
             self.sphere_body.from_numpy(bodies.astype(np.int32))
             self.sphere_pos.from_numpy(centres.astype(fnp))
             self.sphere_radius.from_numpy(radii.astype(fnp))
+        # broad phase: the pairs grouped by their two bodies, each body's bounding sphere (body frame)
+        self.group_body = ti.Vector.field(2, ti.i32, max(len(group_bodies), 1))
+        self.group_start = ti.field(ti.i32, len(group_start))
+        self.pair_group = ti.field(ti.i32, max(len(pairs), 1))
+        self.bound_pos = ti.Vector.field(3, real, nb)
+        self.bound_radius = ti.field(real, nb)
+        self.group_start.from_numpy(group_start.astype(np.int32))
+        self.bound_pos.from_numpy(bound_pos.astype(fnp))
+        self.bound_radius.from_numpy(bound_radius.astype(fnp))
         if len(pairs):
             self.pair.from_numpy(pairs)
+            self.group_body.from_numpy(group_bodies.astype(np.int32))
+            self.pair_group.from_numpy(np.repeat(np.arange(len(group_bodies)), np.diff(group_start)).astype(np.int32))
         self._init_grips(grips)
 
     def _init_grips(self, grips: Grips | None) -> None:

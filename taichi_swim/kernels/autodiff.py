@@ -94,7 +94,8 @@ class DiffStepper:
 
     def read_output(self) -> list[torch.Tensor]:
         """The last slot: the tensors of ``state_names``, then body positions (N, nb, 3), rotations (N, nb, 3, 3),
-        and the body-frame velocity of each body origin and angular velocity (N, nb, 3) each."""
+        and each body's spatial velocity (N, nb, 3) each: the velocity of its point at the root's origin and its
+        angular velocity, world frame (``Simulator``'s frame)."""
         sim, T = self.sim, self.steps
         out = [self._get_slot(sim.q, T), self._get_slot(sim.qd, T)]
         out += [self._get_slot(f, T * self.water_substeps) for f in self.water_fields]
@@ -248,6 +249,7 @@ def control_step(stepper: DiffStepper, state: State, control: Control, mass_scal
     wrench = (control.body_force.detach(), control.body_torque.detach())
     out = ControlStep.apply(stepper, wrench, *inputs, control.tau, control.target, mass_scale, max_torque, drag)
     nstate = len(stepper.state_names)
-    pos, rot, v_body, w_body = out[nstate:]
-    return State(body_pos=pos, body_rot=rot, body_lin_vel=torch.einsum("nbij,nbj->nbi", rot, v_body),
-                 body_ang_vel=torch.einsum("nbij,nbj->nbi", rot, w_body), **dict(zip(stepper.state_names, out)))
+    pos, rot, v, w = out[nstate:]
+    v_origin = v + torch.cross(w, pos - pos[:, :1], dim=-1)    # v is the velocity at the root origin
+    return State(body_pos=pos, body_rot=rot, body_lin_vel=v_origin, body_ang_vel=w,
+                 **dict(zip(stepper.state_names, out)))

@@ -12,9 +12,8 @@ from .. import runtime
 from ..model.spec import mat_to_quat
 from ..model.spec import REVOLUTE
 from .articulation import Model
-from .spatial import (axis_angle, cross_force, cross_motion, force_to_parent, inertia_mul, inertia_to_parent, mm,
-                      motion_to_child, mtv, mv, project_joint, quat_to_mat, rigid_inertia, rigid_momentum, sigmoid,
-                      softplus, solve_spd6, sym, tanh)
+from .spatial import (axis_angle, cross_force, cross_motion, inertia_mul, mm, mtv, mv, project_joint, quat_to_mat,
+                      rigid_inertia, rotate_sym, rigid_momentum, sigmoid, softplus, solve_spd6, sym, tanh)
 
 # Corners farther than this many contact widths above the floor are skipped: the softplus force there is
 # ~exp(-30) of the width times the stiffness (1e-12 N), so skipping is continuous to round-off. (At 10 widths
@@ -80,7 +79,8 @@ class Simulator:
         vec = lambda: ti.Vector.field(3, real, (N, nb), needs_grad=g)
         mat = lambda: ti.Matrix.field(3, 3, real, (N, nb), needs_grad=g)
         sca = lambda: ti.field(real, (N, nb), needs_grad=g)
-        self.E, self.r, self.Rw, self.pw = mat(), vec(), mat(), vec()
+        self.Rw, self.pw = mat(), vec()
+        self.Sw, self.Sv = vec(), vec()             # the joint's motion subspace (see the note above _kin_root)
         self.w, self.v, self.cw, self.cv = vec(), vec(), vec(), vec()
         self.IA, self.IB, self.IC = mat(), mat(), mat()
         self.pn, self.pf = vec(), vec()
@@ -93,8 +93,9 @@ class Simulator:
         self.user_f, self.user_t = (ti.Vector.field(3, real, (N, nb)) for _ in range(2))
         self.qdd = ti.field(real, (N, model.nv), needs_grad=g)
         self.corner_near = ti.field(ti.i32, (N, max(model.ng, 1) * 8))   # contact flags of the current step
-        self.pair_touch = ti.field(ti.i32, (N, max(model.num_pairs, 1)))
-        self.sphere_c = ti.Vector.field(3, real, (N, max(model.num_spheres, 1)))   # world sphere centres
+        self.pair_touch = ti.field(ti.i32, (N, max(model.num_pairs, 1)))    # valid where group_touch is set
+        self.group_touch = ti.field(ti.i32, (N, max(model.num_groups, 1)))  # the bodies' bounding spheres overlap
+        self.bound_c = ti.Vector.field(3, real, (N, nb))                    # world bounding-sphere centres
         # grips (loop closures): per test force k (3 per grip) its bias change along the grip's path, the root's,
         # and the grip points' acceleration response; the free grip accelerations; the solved grip forces; and
         # the corrections they make to the joint biases u and the root's bias force
@@ -114,6 +115,14 @@ class Simulator:
         self.reset_all()
 
     # ------------------------------------------------------------------ per-body stages (funcs)
+    # Every spatial quantity of the dynamics is expressed in one frame per env and step: world axes, origin at the
+    # root body's origin (pw[e, 0]). Motions (w, v): w the body's angular velocity, v the velocity of the body-fixed
+    # point at that origin (a point p moves with v + w x (p - pw[e, 0])); forces (pn, pf): the moment about that
+    # origin and the force. Parent and child share the frame, so the articulated-inertia pass adds a child's
+    # inertia and bias force to its parent's without a transform (the per-body transforms were 36 % of a step,
+    # benchmarks/README.md). The joint's motion subspace (Sw, Sv) of a hinge is (axis, d x axis) with d its point
+    # from the origin. Keeping the origin at the root keeps the lever arms, and the round-off of the inertias'
+    # parallel-axis terms, within the body's size.
     @ti.func
     def _kin_root(self, t, e):
         m = self.model
@@ -126,8 +135,8 @@ class Simulator:
             inv = 1.0 / ti.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
             R = quat_to_mat(qw * inv, qx * inv, qy * inv, qz * inv)
             p = ti.Vector([self.q[t, e, 0], self.q[t, e, 1], self.q[t, e, 2]])
-            v = mtv(R, ti.Vector([self.qd[t, e, 0], self.qd[t, e, 1], self.qd[t, e, 2]]))
-            w = ti.Vector([self.qd[t, e, 3], self.qd[t, e, 4], self.qd[t, e, 5]])
+            v = ti.Vector([self.qd[t, e, 0], self.qd[t, e, 1], self.qd[t, e, 2]])
+            w = mv(R, ti.Vector([self.qd[t, e, 3], self.qd[t, e, 4], self.qd[t, e, 5]]))
         self.Rw[e, 0] = R
         self.pw[e, 0] = p
         self.w[e, 0] = w
@@ -146,12 +155,6 @@ class Simulator:
     # Branch-free formulations below: Taichi 1.7 can return stale values for locals re-assigned inside
     # branches (taichi-dev/taichi#8744), and its reverse mode is only reliable without them.
     @ti.func
-    def _joint_subspace(self, b):
-        m = self.model
-        revolute = ti.cast(m.jtype[b] == REVOLUTE, float)
-        return m.jaxis[b] * revolute, m.jaxis[b] * (1.0 - revolute)
-
-    @ti.func
     def _kin_body(self, t, e, b):
         m = self.model
         p = m.parent[b]
@@ -160,16 +163,18 @@ class Simulator:
         revolute = ti.cast(m.jtype[b] == REVOLUTE, float)
         Rj = mm(m.jrot[b], axis_angle(m.jaxis[b], angle * revolute))
         r = m.jpos[b] + mv(m.jrot[b], m.jaxis[b]) * (angle * (1.0 - revolute))
-        E = Rj.transpose()
         Rp = self.Rw[e, p]
-        self.E[e, b] = E
-        self.r[e, b] = r
-        self.Rw[e, b] = mm(Rp, Rj)
-        self.pw[e, b] = self.pw[e, p] + mv(Rp, r)
-        sw, sv = self._joint_subspace(b)
-        w0, v0 = motion_to_child(E, r, self.w[e, p], self.v[e, p])
-        w = w0 + sw * rate
-        v = v0 + sv * rate
+        R = mm(Rp, Rj)
+        pos = self.pw[e, p] + mv(Rp, r)
+        self.Rw[e, b] = R
+        self.pw[e, b] = pos
+        axis = mv(R, m.jaxis[b])
+        sw = axis * revolute
+        sv = (pos - self.pw[e, 0]).cross(sw) + axis * (1.0 - revolute)
+        self.Sw[e, b] = sw
+        self.Sv[e, b] = sv
+        w = self.w[e, p] + sw * rate
+        v = self.v[e, p] + sv * rate
         self.w[e, b] = w
         self.v[e, b] = v
         cw, cv = cross_motion(w, v, sw * rate, sv * rate)
@@ -180,8 +185,7 @@ class Simulator:
     @ti.func
     def _point_velocity(self, e, b, point):
         """World velocity of a world point rigidly attached to body b."""
-        R = self.Rw[e, b]
-        return mv(R, self.v[e, b]) + mv(R, self.w[e, b]).cross(point - self.pw[e, b])
+        return self.v[e, b] + self.w[e, b].cross(point - self.pw[e, 0])
 
     @ti.func
     def _corner(self, e, g, k):
@@ -239,8 +243,9 @@ class Simulator:
 
         The same tests as ``_corner`` and ``_pair`` (penetration > -cutoff, > 0), computed with fewer operations:
         a corner's height is its box centre's plus the signed half extents along the box axes' z components, and
-        a pair touches when the squared distance of its (once per sphere computed) centres is below the squared
-        radius sum."""
+        the sphere pairs of two bodies are tested only when the bodies' bounding spheres overlap (``group_touch``;
+        ``pair_touch`` is left stale otherwise). Most of the 304 pairs of the humanoid are far apart in most
+        poses: testing all of them took as long as the kinematics."""
         m = self.model
         if ti.static(m.params.floor):
             cutoff = CONTACT_CUTOFF_WIDTHS * m.params.contact_width
@@ -266,14 +271,16 @@ class Simulator:
                 gap = self._bar_gap(e, i)
                 self.bar_touch[e, i] = ti.cast(gap[3] > 0, ti.i32)
         if ti.static(m.has_pairs):
-            for i in range(m.num_spheres):
-                b = m.sphere_body[i]
-                self.sphere_c[e, i] = self.pw[e, b] + mv(self.Rw[e, b], m.sphere_pos[i])
-            for k in range(m.num_pairs):
-                i, j = m.pair[k][0], m.pair[k][1]
-                rr = m.sphere_radius[i] + m.sphere_radius[j]
-                self.pair_touch[e, k] = ti.cast((self.sphere_c[e, j] - self.sphere_c[e, i]).norm_sqr() + 1e-12
-                                                < rr * rr, ti.i32)
+            for b in range(m.nb):
+                self.bound_c[e, b] = self.pw[e, b] + mv(self.Rw[e, b], m.bound_pos[b])
+            for gi in range(m.num_groups):
+                a, b = m.group_body[gi][0], m.group_body[gi][1]
+                rr = m.bound_radius[a] + m.bound_radius[b]
+                near = (self.bound_c[e, b] - self.bound_c[e, a]).norm_sqr() < rr * rr
+                self.group_touch[e, gi] = ti.cast(near, ti.i32)
+                if near:
+                    for k in range(m.group_start[gi], m.group_start[gi + 1]):
+                        self.pair_touch[e, k] = ti.cast(self._pair(e, k)[5] > 0, ti.i32)
 
     @ti.func
     def _water_geom(self, t, e, g):
@@ -281,9 +288,8 @@ class Simulator:
         b = m.geom_body[g]
         R = mm(self.Rw[e, b], m.geom_rot[g])
         c = self.pw[e, b] + mv(self.Rw[e, b], m.geom_pos[g])
-        Rb = self.Rw[e, b]
-        f, tq = self.water.box_wrench(t, e, c, R, m.geom_half[g], mv(Rb, self.v[e, b]), mv(Rb, self.w[e, b]),
-                                      self.pw[e, b])
+        f, tq = self.water.box_wrench(t, e, c, R, m.geom_half[g], self._point_velocity(e, b, self.pw[e, b]),
+                                      self.w[e, b], self.pw[e, b])
         self.water_acc_f[e, b] += f
         self.water_acc_t[e, b] += tq
 
@@ -294,9 +300,8 @@ class Simulator:
         b = m.geom_body[g]
         R = mm(self.Rw[e, b], m.geom_rot[g])
         c = self.pw[e, b] + mv(self.Rw[e, b], m.geom_pos[g])
-        Rb = self.Rw[e, b]
-        f, tq = self.water.box_wrench_no_deposit(t, e, c, R, m.geom_half[g], mv(Rb, self.v[e, b]),
-                                                 mv(Rb, self.w[e, b]), self.pw[e, b])
+        f, tq = self.water.box_wrench_no_deposit(t, e, c, R, m.geom_half[g],
+                                                 self._point_velocity(e, b, self.pw[e, b]), self.w[e, b], self.pw[e, b])
         self.water_acc_f[e, b] += f
         self.water_acc_t[e, b] += tq
 
@@ -353,20 +358,21 @@ class Simulator:
         m = self.model
         s = m.mass_scale[None]
         mass = m.mass[b] * s
-        com = m.com[b]
-        A, B, C = rigid_inertia(mass, com, m.inertia[b] * s)
+        R = self.Rw[e, b]
+        com_arm = mv(R, m.com[b])                   # COM from the body origin
+        origin = self.pw[e, b] - self.pw[e, 0]      # body origin from the root origin
+        com = origin + com_arm
+        A, B, C = rigid_inertia(mass, com, rotate_sym(R, m.inertia[b] * s))
         self.IA[e, b] = A
         self.IB[e, b] = B
         self.IC[e, b] = C
         w, v = self.w[e, b], self.v[e, b]
         hn, hf = rigid_momentum(mass, com, A, w, v)
         pn, pf = cross_force(w, v, hn, hf)
-        R = self.Rw[e, b]
-        com_w = mv(R, m.com[b])
         fw = mass * m.gravity[None] + self.ext_f[e, b] + self.water_f[t, e, b] + self.user_f[e, b]
-        tw = com_w.cross(mass * m.gravity[None]) + self.ext_t[e, b] + self.water_t[t, e, b] + self.user_t[e, b]
-        self.pn[e, b] = pn - mtv(R, tw)
-        self.pf[e, b] = pf - mtv(R, fw)
+        tw = com_arm.cross(mass * m.gravity[None]) + self.ext_t[e, b] + self.water_t[t, e, b] + self.user_t[e, b]
+        self.pn[e, b] = pn - tw - origin.cross(fw)
+        self.pf[e, b] = pf - fw
         if b > 0:
             tau, arm = self._joint_torque(t, e, b)
             self.tauj[e, b] = tau
@@ -375,9 +381,10 @@ class Simulator:
     @ti.func
     def _aba_body(self, e, b):
         """Leaves-to-root pass, body b > 0: project its joint out of its articulated inertia and add the projected
-        inertia and bias force to its parent. Reads only body b's entries, writes only its parent's (and its own
-        U, D, u), so one kernel can run a whole tree level and stay differentiable."""
-        sw, sv = self._joint_subspace(b)
+        inertia and bias force to its parent (the same frame: no transform). Reads only body b's entries, writes
+        only its parent's (and its own U, D, u), so one kernel can run a whole tree level and stay
+        differentiable."""
+        sw, sv = self.Sw[e, b], self.Sv[e, b]
         A, B, C = sym(self.IA[e, b]), self.IB[e, b], sym(self.IC[e, b])
         Uw, Uv = inertia_mul(A, B, C, sw, sv)
         D = sw.dot(Uw) + sv.dot(Uv) + self.arm[e, b]
@@ -396,15 +403,12 @@ class Simulator:
         g = u - Uw.dot(cw) - Uv.dot(cv)
         jn = pn + hn + Kw * g
         jf = pf + hf + Kv * g
-        E, r = self.E[e, b], self.r[e, b]
-        Ap, Bp, Cp = inertia_to_parent(E, r, Aa, Ba, Ca)
-        n_p, f_p = force_to_parent(E, r, jn, jf)
         p = self.model.parent[b]
-        self.IA[e, p] += Ap
-        self.IB[e, p] += Bp
-        self.IC[e, p] += Cp
-        self.pn[e, p] += n_p
-        self.pf[e, p] += f_p
+        self.IA[e, p] += Aa
+        self.IB[e, p] += Ba
+        self.IC[e, p] += Ca
+        self.pn[e, p] += jn
+        self.pf[e, p] += jf
 
     @ti.func
     def _aba_root_acc(self, e):
@@ -417,10 +421,11 @@ class Simulator:
                 pn += self.dpn[e]
                 pf += self.dpf[e]
             aw, av = solve_spd6(self.IA[e, 0], self.IB[e, 0], self.IC[e, 0], -pn, -pf)
-            acc = mv(self.Rw[e, 0], av + self.w[e, 0].cross(self.v[e, 0]))   # classical, world frame
+            acc = av + self.w[e, 0].cross(self.v[e, 0])      # the root origin's, classical
+            alpha = mtv(self.Rw[e, 0], aw)                   # body frame
             for k in ti.static(range(3)):
                 self.qdd[e, k] = acc[k]
-                self.qdd[e, 3 + k] = aw[k]
+                self.qdd[e, 3 + k] = alpha[k]
         self.aw[e, 0] = aw
         self.av[e, 0] = av
 
@@ -428,16 +433,14 @@ class Simulator:
     def _aba_acc_body(self, e, b):
         m = self.model
         p = m.parent[b]
-        aw0, av0 = motion_to_child(self.E[e, b], self.r[e, b], self.aw[e, p], self.av[e, p])
-        aw = aw0 + self.cw[e, b]
-        av = av0 + self.cv[e, b]
+        aw = self.aw[e, p] + self.cw[e, b]
+        av = self.av[e, p] + self.cv[e, b]
         u = self.u[e, b]
         if ti.static(m.num_grips):
             u += self.du[e, b]
         acc = (u - self.Uw[e, b].dot(aw) - self.Uv[e, b].dot(av)) / self.D[e, b]
-        sw, sv = self._joint_subspace(b)
-        self.aw[e, b] = aw + sw * acc
-        self.av[e, b] = av + sv * acc
+        self.aw[e, b] = aw + self.Sw[e, b] * acc
+        self.av[e, b] = av + self.Sv[e, b] * acc
         self.qdd[e, m.v_off + b - 1] = acc
 
     # ------------------------------------------------------------------ grips (loop closures) and the bar
@@ -456,26 +459,31 @@ class Simulator:
         root_f = ti.Vector.zero(float, 3)
         for h in ti.static(range(m.num_grips)):
             path = ti.static(m.grip_paths[h])
-            gb = ti.static(path[-1])
-            force = mtv(self.Rw[e, gb], direction * ti.cast(k // 3 == h, float))
-            pn = -m.grip_point[h].cross(force)
+            force = direction * ti.cast(k // 3 == h, float)
+            pn = -self._grip_arm(e, h).cross(force)
             pf = -force
             for i in ti.static(range(len(path))):
                 b = ti.static(path[len(path) - 1 - i])
-                sw, sv = self._joint_subspace(b)
-                du = -(sw.dot(pn) + sv.dot(pf))
+                du = -(self.Sw[e, b].dot(pn) + self.Sv[e, b].dot(pf))
                 self.t_du[e, k, b] = du
                 inv_d = 1.0 / self.D[e, b]
-                pn, pf = force_to_parent(self.E[e, b], self.r[e, b], pn + self.Uw[e, b] * (du * inv_d),
-                                         pf + self.Uv[e, b] * (du * inv_d))
+                pn = pn + self.Uw[e, b] * (du * inv_d)
+                pf = pf + self.Uv[e, b] * (du * inv_d)
             root_n += pn
             root_f += pf
         self.t_dpn[e, k] = root_n
         self.t_dpf[e, k] = root_f
 
     @ti.func
+    def _grip_arm(self, e, h: ti.template()):
+        """Grip h's point on its body, from the root origin (world) [m]."""
+        m = self.model
+        gb = ti.static(m.grip_paths[h][-1])
+        return self.pw[e, gb] - self.pw[e, 0] + mv(self.Rw[e, gb], m.grip_point[h])
+
+    @ti.func
     def _grip_root_acc(self, e, pn, pf):
-        """Root acceleration (angular, linear; body frame) under root bias force (pn, pf)."""
+        """Root spatial acceleration (angular, linear) under root bias force (pn, pf)."""
         aw = ti.Vector.zero(float, 3)
         av = ti.Vector.zero(float, 3)
         if ti.static(self.model.floating):
@@ -491,13 +499,10 @@ class Simulator:
             path = ti.static(m.grip_paths[h])
             aw, av = aw0, av0
             for b in ti.static(path):
-                aw, av = motion_to_child(self.E[e, b], self.r[e, b], aw, av)
                 acc = (self.t_du[e, k, b] - self.Uw[e, b].dot(aw) - self.Uv[e, b].dot(av)) / self.D[e, b]
-                sw, sv = self._joint_subspace(b)
-                aw = aw + sw * acc
-                av = av + sv * acc
-            gb = ti.static(path[-1])
-            self.t_resp[e, k, h] = mv(self.Rw[e, gb], av + aw.cross(m.grip_point[h]))
+                aw = aw + self.Sw[e, b] * acc
+                av = av + self.Sv[e, b] * acc
+            self.t_resp[e, k, h] = av + aw.cross(self._grip_arm(e, h))
 
     @ti.func
     def _grip_free(self, e):
@@ -509,19 +514,17 @@ class Simulator:
             path = ti.static(m.grip_paths[h])
             aw, av = aw0, av0
             for b in ti.static(path):
-                aw, av = motion_to_child(self.E[e, b], self.r[e, b], aw, av)
                 aw = aw + self.cw[e, b]
                 av = av + self.cv[e, b]
                 acc = (self.u[e, b] - self.Uw[e, b].dot(aw) - self.Uv[e, b].dot(av)) / self.D[e, b]
-                sw, sv = self._joint_subspace(b)
-                aw = aw + sw * acc
-                av = av + sv * acc
+                aw = aw + self.Sw[e, b] * acc
+                av = av + self.Sv[e, b] * acc
             gb = ti.static(path[-1])
-            c = m.grip_point[h]
-            R, w, v = self.Rw[e, gb], self.w[e, gb], self.v[e, gb]
-            acc_free = mv(R, av + aw.cross(c) + w.cross(v + w.cross(c)))
-            vel = mv(R, v + w.cross(c))
-            err = self.pw[e, gb] + mv(R, c) - m.grip_anchor[h]
+            c = self._grip_arm(e, h)
+            w = self.w[e, gb]
+            vel = self.v[e, gb] + w.cross(c)
+            acc_free = av + aw.cross(c) + w.cross(vel)
+            err = self.pw[e, 0] + c - m.grip_anchor[h]
             self.grip_free[e, h] = -vel * b_ref - err * k_ref - acc_free
 
     @ti.func
@@ -648,9 +651,11 @@ class Simulator:
                 if self.corner_near[e, g * 8 + k]:
                     self._floor_contact_corner(e, g, k)
         if ti.static(m.has_pairs):
-            for k in range(m.num_pairs):
-                if self.pair_touch[e, k]:
-                    self._self_collision_pair(e, k)
+            for gi in range(m.num_groups):
+                if self.group_touch[e, gi]:
+                    for k in range(m.group_start[gi], m.group_start[gi + 1]):
+                        if self.pair_touch[e, k]:
+                            self._self_collision_pair(e, k)
         if ti.static(m.has_bar):
             for i in range(m.num_bar_geoms):
                 if self.bar_touch[e, i]:
@@ -836,7 +841,7 @@ class Simulator:
                         self._floor_contact_corner(e, c // 8, c % 8)
             elif c < corners + pairs:
                 if ti.static(m.has_pairs):
-                    if self.pair_touch[e, c - corners]:
+                    if self.group_touch[e, m.pair_group[c - corners]] and self.pair_touch[e, c - corners]:
                         self._self_collision_pair(e, c - corners)
             else:
                 if ti.static(m.has_bar):
@@ -963,11 +968,11 @@ class Simulator:
             self.dpf.grad[e] = ti.Vector.zero(float, 3)
 
     def _intermediate_vector_fields(self):
-        return [self.r, self.pw, self.w, self.v, self.cw, self.cv, self.pn, self.pf, self.Uw, self.Uv, self.aw,
+        return [self.Sw, self.Sv, self.pw, self.w, self.v, self.cw, self.cv, self.pn, self.pf, self.Uw, self.Uv, self.aw,
                 self.av, self.ext_f, self.ext_t, self.water_acc_f, self.water_acc_t]
 
     def _intermediate_matrix_fields(self):
-        return [self.E, self.Rw, self.IA, self.IB, self.IC]
+        return [self.Rw, self.IA, self.IB, self.IC]
 
     def backward_step(self, t: int) -> None:
         """Reverse-mode through step t: recompute its body intermediates from slot t (fast path, which leaves
@@ -1005,8 +1010,8 @@ class Simulator:
                 mass = m.mass[b] * m.mass_scale[None]
                 R = self.Rw[e, b]
                 com = self.pw[e, b] + mv(R, m.com[b])
-                w = mv(R, self.w[e, b])
-                vcom = mv(R, self.v[e, b]) + w.cross(mv(R, m.com[b]))
+                w = self.w[e, b]
+                vcom = self._point_velocity(e, b, com)
                 Iw = mm(mm(R, m.inertia[b] * m.mass_scale[None]), R.transpose())
                 self.diag[e, 0] += 0.5 * mass * vcom.norm_sqr() + 0.5 * w.dot(mv(Iw, w))
                 self.diag[e, 1] += -mass * m.gravity[None].dot(com)

@@ -2,8 +2,6 @@
 
 Spatial motion vectors are pairs (angular, linear) of 3-vectors; spatial forces are (moment, force).
 A spatial inertia is stored as three 3x3 blocks ``[[A, B], [B^T, C]]`` (A, C symmetric).
-A Plücker transform from a parent frame to a child frame is (E, r): E rotates parent coordinates into
-child coordinates and r is the child origin in parent coordinates.
 """
 import taichi as ti
 
@@ -15,13 +13,6 @@ import taichi as ti
 def mm(X, Y):
     """X Y of 3x3 matrices."""
     return ti.Matrix([[X[i, 0] * Y[0, j] + X[i, 1] * Y[1, j] + X[i, 2] * Y[2, j] for j in ti.static(range(3))]
-                      for i in ti.static(range(3))])
-
-
-@ti.func
-def mtm(X, Y):
-    """X^T Y of 3x3 matrices."""
-    return ti.Matrix([[X[0, i] * Y[0, j] + X[1, i] * Y[1, j] + X[2, i] * Y[2, j] for j in ti.static(range(3))]
                       for i in ti.static(range(3))])
 
 
@@ -43,19 +34,6 @@ def skew(v):
     return ti.Matrix([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
 
 
-@ti.func
-def motion_to_child(E, r, w, v):
-    """X m for a motion vector (w, v) given in the parent frame."""
-    return mv(E, w), mv(E, v - r.cross(w))
-
-
-@ti.func
-def force_to_parent(E, r, n, f):
-    """X^T f for a force (n, f) given in the child frame; returns it in the parent frame."""
-    fp = mtv(E, f)
-    return mtv(E, n) + r.cross(fp), fp
-
-
 # (i, j) -> the upper-triangle index pair of a symmetric 3x3 matrix's entry: entries (i, j) and (j, i) are built
 # from the same expression (merged by common-subexpression elimination), so symmetric results are computed once
 # and are exactly symmetric.
@@ -72,34 +50,12 @@ def sym(S):
 
 
 @ti.func
-def congruence_sym(E, S):
-    """E^T S E of a symmetric S (upper triangle computed, mirrored)."""
-    T = mm(S, E)
-    return ti.Matrix([[E[0, _UP[i][j][0]] * T[0, _UP[i][j][1]] + E[1, _UP[i][j][0]] * T[1, _UP[i][j][1]]
-                       + E[2, _UP[i][j][0]] * T[2, _UP[i][j][1]] for j in ti.static(range(3))]
+def rotate_sym(R, S):
+    """R S R^T of a symmetric S (upper triangle computed, mirrored): S's axes rotated by R."""
+    T = mm(R, S)
+    return ti.Matrix([[T[_UP[i][j][0], 0] * R[_UP[i][j][1], 0] + T[_UP[i][j][0], 1] * R[_UP[i][j][1], 1]
+                       + T[_UP[i][j][0], 2] * R[_UP[i][j][1], 2] for j in ti.static(range(3))]
                       for i in ti.static(range(3))])
-
-
-@ti.func
-def inertia_to_parent(E, r, A, B, C):
-    """X^T I X for a spatial inertia given in the child frame; returns the blocks in the parent frame.
-
-    A and C must be symmetric (only their upper triangles are read; Ap and Cp are built symmetric). With
-    A1 = E^T A E, B1 = E^T B E, C1 = E^T C E and rx = skew(r): Cp = C1, Bp = B1 + N with N = rx C1, and
-    Ap = A1 + M + M^T - N rx with M = rx B1^T (= A1 + rx B1^T - B1 rx - rx C1 rx), the cross products written
-    out: column j of rx X is r x X[:, j], row i of X rx is X[i, :] x r."""
-    A1 = congruence_sym(E, A)
-    B1 = mm(mtm(E, B), E)
-    C1 = congruence_sym(E, C)
-    N = ti.Matrix([[r[_N1[i]] * C1[_N2[i], j] - r[_N2[i]] * C1[_N1[i], j] for j in ti.static(range(3))]
-                   for i in ti.static(range(3))])
-    M = ti.Matrix([[r[_N1[i]] * B1[j, _N2[i]] - r[_N2[i]] * B1[j, _N1[i]] for j in ti.static(range(3))]
-                   for i in ti.static(range(3))])
-    Ap = ti.Matrix([[A1[_UP[i][j]] + M[_UP[i][j]] + M[_UP[i][j][1], _UP[i][j][0]]
-                     - (N[_UP[i][j][0], _N1[_UP[i][j][1]]] * r[_N2[_UP[i][j][1]]]
-                        - N[_UP[i][j][0], _N2[_UP[i][j][1]]] * r[_N1[_UP[i][j][1]]])
-                     for j in ti.static(range(3))] for i in ti.static(range(3))])
-    return Ap, B1 + N, C1
 
 
 @ti.func
@@ -154,9 +110,10 @@ def rigid_momentum(mass, com, A, w, v):
 
 @ti.func
 def axis_angle(axis, angle):
-    """Rotation matrix of ``angle`` about unit ``axis`` (Rodrigues)."""
-    K = skew(axis)
-    return ti.Matrix.identity(float, 3) + ti.sin(angle) * K + (1.0 - ti.cos(angle)) * mm(K, K)
+    """Rotation matrix of ``angle`` about unit ``axis`` (Rodrigues: cos 1 + sin [axis]x + (1 - cos) axis axis^T)."""
+    c = ti.cos(angle)
+    return (c * ti.Matrix.identity(float, 3) + ti.sin(angle) * skew(axis)
+            + ti.Matrix([[(1.0 - c) * axis[i] * axis[j] for j in ti.static(range(3))] for i in ti.static(range(3))]))
 
 
 @ti.func

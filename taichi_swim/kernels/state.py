@@ -33,7 +33,6 @@ import torch
 
 from .. import runtime
 from .dynamics import Simulator
-from .spatial import mv
 
 
 def _torch_dtype():
@@ -252,8 +251,8 @@ def _bodies(sim: ti.template(), t: ti.i32, from_arrays: ti.template(), q: ti.typ
             sim._kin_body(t, e, b)
         for b in range(sim.model.nb):
             R = sim.Rw[e, b]
-            v = mv(R, sim.v[e, b])
-            w = mv(R, sim.w[e, b])
+            v = sim._point_velocity(e, b, sim.pw[e, b])
+            w = sim.w[e, b]
             for i in ti.static(range(3)):
                 pos[e, b, i] = sim.pw[e, b][i]
                 lin[e, b, i] = v[i]
