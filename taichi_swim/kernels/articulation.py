@@ -193,6 +193,11 @@ def self_collision_pairs(spec: ModelSpec, bodies, radii, world_centres):
     return np.array(pairs, dtype=np.int32).reshape(-1, 2)
 
 
+def massive(spec: ModelSpec) -> np.ndarray:
+    """(nb,) int32: 1 for a body with mass or inertia."""
+    return ((spec.body_mass != 0) | np.any(spec.body_inertia != 0, axis=(1, 2))).astype(np.int32)
+
+
 def pair_groups(bodies, pairs):
     """The sphere pairs sorted by their bodies, and the groups of pairs between the same two bodies: (pairs (np, 2),
     each group's bodies (ng, 2), group g's pairs pairs[start[g]:start[g + 1]] (start: (ng + 1,)))."""
@@ -251,6 +256,10 @@ class Model:
         self.jtype = ti.field(ti.i32, nb)
         self.jpos, self.jaxis = ti.Vector.field(3, real, nb), ti.Vector.field(3, real, nb)
         self.jrot = ti.Matrix.field(3, 3, real, nb)
+        # Rodrigues with the joint frame folded in: jrot Rot(axis, angle) = jrot + sin(angle) jrot_k1
+        # + (1 - cos(angle)) jrot_k2 with jrot_k1 = jrot [axis]x, jrot_k2 = jrot [axis]x^2; jaxis_parent = jrot axis
+        self.jrot_k1, self.jrot_k2 = ti.Matrix.field(3, 3, real, nb), ti.Matrix.field(3, 3, real, nb)
+        self.jaxis_parent = ti.Vector.field(3, real, nb)
         self.lower, self.upper = ti.field(real, nb), ti.field(real, nb)
         self.has_lower, self.has_upper = ti.field(ti.i32, nb), ti.field(ti.i32, nb)
         # requires_grad: gradients of the differentiable parameters only (max_torque, mass_scale); the per-body
@@ -259,6 +268,7 @@ class Model:
         self.armature, self.stiffness = ti.field(real, nb), ti.field(real, nb)
         self.max_torque = ti.field(real, nb, needs_grad=requires_grad)
         self.mass = ti.field(real, nb)
+        self.massive = ti.field(ti.i32, nb)     # mass or inertia non-zero (0: a compound joint's intermediate link)
         self.com = ti.Vector.field(3, real, nb)
         self.inertia = ti.Matrix.field(3, 3, real, nb)
         self.mass_scale = ti.field(real, (), needs_grad=requires_grad)
@@ -267,6 +277,7 @@ class Model:
         self.geom_pos, self.geom_half = ti.Vector.field(3, real, ngf), ti.Vector.field(3, real, ngf)
         self.geom_rot = ti.Matrix.field(3, 3, real, ngf)
         self.geom_volume = ti.field(real, ngf)
+        self.geom_reach = ti.field(real, ngf)   # centre-to-corner distance of the geom's box [m]
         self.gravity = ti.Vector.field(3, real, ())
         self.root_pos = ti.Vector.field(3, real, ())
         self.root_rot = ti.Matrix.field(3, 3, real, ())
@@ -279,6 +290,13 @@ class Model:
         axis = spec.joint_axis.astype(fnp).copy()
         axis[0] = (0, 0, 1)
         self.jaxis.from_numpy(axis)
+        skew = np.zeros((nb, 3, 3))
+        skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = -axis[:, 2], axis[:, 1], -axis[:, 0]
+        skew -= skew.transpose(0, 2, 1)
+        k1 = spec.joint_rot @ skew
+        self.jrot_k1.from_numpy(k1.astype(fnp))
+        self.jrot_k2.from_numpy((k1 @ skew).astype(fnp))
+        self.jaxis_parent.from_numpy(np.einsum("bij,bj->bi", spec.joint_rot, axis).astype(fnp))
         self.lower.from_numpy(np.where(np.isfinite(spec.joint_lower), spec.joint_lower, 0.0).astype(fnp))
         self.upper.from_numpy(np.where(np.isfinite(spec.joint_upper), spec.joint_upper, 0.0).astype(fnp))
         self.has_lower.from_numpy(np.isfinite(spec.joint_lower).astype(np.int32))
@@ -291,12 +309,15 @@ class Model:
         self.mass.from_numpy(spec.body_mass.astype(fnp))
         self.com.from_numpy(spec.body_com.astype(fnp))
         self.inertia.from_numpy(spec.body_inertia.astype(fnp))
+        self.massive.from_numpy(massive(spec))
         self.mass_scale[None] = 1.0
         for f, a in ((self.geom_body, spec.geom_body.astype(np.int32)), (self.geom_pos, spec.geom_pos),
                      (self.geom_rot, spec.geom_rot), (self.geom_half, spec.geom_half),
                      (self.geom_volume, spec.geom_volume)):
             if ng:
                 f.from_numpy(np.asarray(a) if a.dtype == np.int32 else np.asarray(a, dtype=fnp))
+        if ng:
+            self.geom_reach.from_numpy(np.linalg.norm(spec.geom_half, axis=1).astype(fnp))
         self.gravity[None] = self.params.gravity
         self.root_pos[None] = spec.root_pos.tolist()
         self.root_rot[None] = spec.root_rot.tolist()
@@ -373,6 +394,7 @@ class Model:
         self.mass.from_numpy(spec.body_mass.astype(fnp))
         self.com.from_numpy(spec.body_com.astype(fnp))
         self.inertia.from_numpy(spec.body_inertia.astype(fnp))
+        self.massive.from_numpy(massive(spec))
         self.max_torque.from_numpy(spec.joint_max_torque.astype(fnp))
         self.damping.from_numpy(spec.joint_damping.astype(fnp))
         self.armature.from_numpy(spec.joint_armature.astype(fnp))

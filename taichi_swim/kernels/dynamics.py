@@ -12,7 +12,7 @@ from .. import runtime
 from ..model.spec import mat_to_quat
 from ..model.spec import REVOLUTE
 from .articulation import Model
-from .spatial import (axis_angle, cross_force, cross_motion, inertia_mul, mm, mtv, mv, project_joint, quat_to_mat,
+from .spatial import (cross_force, cross_motion, inertia_mul, mm, mtv, mv, project_joint, quat_to_mat,
                       rigid_inertia, rotate_sym, rigid_momentum, sigmoid, softplus, solve_spd6, sym, tanh)
 
 # Corners farther than this many contact widths above the floor are skipped: the softplus force there is
@@ -149,8 +149,9 @@ class Simulator:
     def _zero_body_forces(self, e, b):
         self.ext_f[e, b] = ti.Vector.zero(float, 3)
         self.ext_t[e, b] = ti.Vector.zero(float, 3)
-        self.water_acc_f[e, b] = ti.Vector.zero(float, 3)
-        self.water_acc_t[e, b] = ti.Vector.zero(float, 3)
+        if ti.static(self.has_water):
+            self.water_acc_f[e, b] = ti.Vector.zero(float, 3)
+            self.water_acc_t[e, b] = ti.Vector.zero(float, 3)
 
     # Branch-free formulations below: Taichi 1.7 can return stale values for locals re-assigned inside
     # branches (taichi-dev/taichi#8744), and its reverse mode is only reliable without them.
@@ -161,14 +162,14 @@ class Simulator:
         angle = self.q[t, e, m.q_off + b - 1]
         rate = self.qd[t, e, m.v_off + b - 1]
         revolute = ti.cast(m.jtype[b] == REVOLUTE, float)
-        Rj = mm(m.jrot[b], axis_angle(m.jaxis[b], angle * revolute))
-        r = m.jpos[b] + mv(m.jrot[b], m.jaxis[b]) * (angle * (1.0 - revolute))
+        turn = angle * revolute
+        Rj = m.jrot[b] + ti.sin(turn) * m.jrot_k1[b] + (1.0 - ti.cos(turn)) * m.jrot_k2[b]
+        r = m.jpos[b] + m.jaxis_parent[b] * (angle * (1.0 - revolute))
         Rp = self.Rw[e, p]
-        R = mm(Rp, Rj)
         pos = self.pw[e, p] + mv(Rp, r)
-        self.Rw[e, b] = R
+        self.Rw[e, b] = mm(Rp, Rj)
         self.pw[e, b] = pos
-        axis = mv(R, m.jaxis[b])
+        axis = mv(Rp, m.jaxis_parent[b])
         sw = axis * revolute
         sv = (pos - self.pw[e, 0]).cross(sw) + axis * (1.0 - revolute)
         self.Sw[e, b] = sw
@@ -253,7 +254,7 @@ class Simulator:
                 b = m.geom_body[g]
                 R = self.Rw[e, b]
                 centre = self.pw[e, b] + mv(R, m.geom_pos[g])
-                low = centre[2] - m.geom_half[g].norm() < m.params.floor_height + cutoff   # any corner may be near
+                low = centre[2] - m.geom_reach[g] < m.params.floor_height + cutoff   # any corner may be near
                 if low:
                     G, half = m.geom_rot[g], m.geom_half[g]
                     # z components of the box's half axes in the world
@@ -354,13 +355,42 @@ class Simulator:
         return tau, arm
 
     @ti.func
-    def _aba_init(self, t, e, b):
+    def _aba_init(self, t, e, b, skip_massless: ti.template()):
+        """Body b's rigid inertia, bias force (external forces included) and joint torque. ``skip_massless``
+        (fast path): a body without mass or inertia gets zero inertia without the arithmetic (a branch, which
+        the differentiable path leaves out)."""
+        m = self.model
+        origin = self.pw[e, b] - self.pw[e, 0]      # body origin from the root origin
+        fw = self.ext_f[e, b] + self.user_f[e, b]
+        tw = self.ext_t[e, b] + self.user_t[e, b]
+        if ti.static(self.has_water):
+            fw += self.water_f[t, e, b]
+            tw += self.water_t[t, e, b]
+        if ti.static(skip_massless):
+            if m.massive[b]:
+                self._rigid_inertia_bias(e, b, origin, fw, tw)
+            else:
+                self.IA[e, b] = ti.Matrix.zero(float, 3, 3)
+                self.IB[e, b] = ti.Matrix.zero(float, 3, 3)
+                self.IC[e, b] = ti.Matrix.zero(float, 3, 3)
+                self.pn[e, b] = -tw - origin.cross(fw)
+                self.pf[e, b] = -fw
+        else:
+            self._rigid_inertia_bias(e, b, origin, fw, tw)
+        if b > 0:
+            tau, arm = self._joint_torque(t, e, b)
+            self.tauj[e, b] = tau
+            self.arm[e, b] = arm
+
+    @ti.func
+    def _rigid_inertia_bias(self, e, b, origin, fw, tw):
+        """Body b's spatial inertia and its bias force: velocity product, gravity and the external force fw, torque
+        tw about the body origin (world)."""
         m = self.model
         s = m.mass_scale[None]
         mass = m.mass[b] * s
         R = self.Rw[e, b]
         com_arm = mv(R, m.com[b])                   # COM from the body origin
-        origin = self.pw[e, b] - self.pw[e, 0]      # body origin from the root origin
         com = origin + com_arm
         A, B, C = rigid_inertia(mass, com, rotate_sym(R, m.inertia[b] * s))
         self.IA[e, b] = A
@@ -369,14 +399,9 @@ class Simulator:
         w, v = self.w[e, b], self.v[e, b]
         hn, hf = rigid_momentum(mass, com, A, w, v)
         pn, pf = cross_force(w, v, hn, hf)
-        fw = mass * m.gravity[None] + self.ext_f[e, b] + self.water_f[t, e, b] + self.user_f[e, b]
-        tw = com_arm.cross(mass * m.gravity[None]) + self.ext_t[e, b] + self.water_t[t, e, b] + self.user_t[e, b]
-        self.pn[e, b] = pn - tw - origin.cross(fw)
-        self.pf[e, b] = pf - fw
-        if b > 0:
-            tau, arm = self._joint_torque(t, e, b)
-            self.tauj[e, b] = tau
-            self.arm[e, b] = arm
+        f = fw + mass * m.gravity[None]
+        self.pn[e, b] = pn - tw - com_arm.cross(mass * m.gravity[None]) - origin.cross(f)
+        self.pf[e, b] = pf - f
 
     @ti.func
     def _aba_body(self, e, b):
@@ -678,8 +703,9 @@ class Simulator:
         """Stage 2: articulated inertias and bias forces (leaves to root) and the grip forces."""
         m = self.model
         for b in range(m.nb):
-            self._water_commit(t, e, b)
-            self._aba_init(t, e, b)
+            if ti.static(self.has_water):
+                self._water_commit(t, e, b)
+            self._aba_init(t, e, b, True)
         for i in range(m.nb - 1):
             self._aba_body(e, m.nb - 1 - i)
         if ti.static(m.num_grips):
@@ -858,8 +884,9 @@ class Simulator:
     def k_aba_init(self, t: ti.i32):
         ti.loop_config(serialize=self.serial_levels)
         for e, b in ti.ndrange(self.N, self.model.nb):
-            self._water_commit(t, e, b)
-            self._aba_init(t, e, b)
+            if ti.static(self.has_water):
+                self._water_commit(t, e, b)
+            self._aba_init(t, e, b, False)
 
     @ti.kernel
     def k_aba_levels(self, level: ti.i32, counts: ti.types.vector(ABA_LEVELS_PER_LAUNCH, ti.i32)):

@@ -109,14 +109,6 @@ def rigid_momentum(mass, com, A, w, v):
 
 
 @ti.func
-def axis_angle(axis, angle):
-    """Rotation matrix of ``angle`` about unit ``axis`` (Rodrigues: cos 1 + sin [axis]x + (1 - cos) axis axis^T)."""
-    c = ti.cos(angle)
-    return (c * ti.Matrix.identity(float, 3) + ti.sin(angle) * skew(axis)
-            + ti.Matrix([[(1.0 - c) * axis[i] * axis[j] for j in ti.static(range(3))] for i in ti.static(range(3))]))
-
-
-@ti.func
 def quat_to_mat(w, x, y, z):
     """Rotation matrix of the unit quaternion (w, x, y, z)."""
     return ti.Matrix([
