@@ -102,11 +102,12 @@ class Rollout:
         return loss
 
     def launches_per_control_step(self) -> tuple[int, int]:
-        """Kernel launches of the simulation steps of one control step: (forward, backward) (backward: per step
-        a fast recompute, which also zeroes the intermediates' gradients, and the adjoints)."""
+        """Kernel launches of the simulation steps of one control step: (forward, backward) (forward: one for all
+        its steps; backward: per step a fast recompute, which also zeroes the intermediates' gradients, and the
+        adjoints)."""
         sim, steps = self.sim, self.stepper.steps
         diff = sum(len(sim.step_launches(t, adjoint=True)) for t in range(steps))
-        return 3 * steps, 3 * steps + diff
+        return 1, steps + diff
 
 
 def empty_launch_us() -> float:
@@ -183,7 +184,7 @@ def main():
 
     print(f"\nwhat the backward does per control step: restore the 10-step window's body states saved by the "
           f"forward (with a water grid also its water at the water-refresh steps), then per simulation step "
-          f"recompute its intermediates (3 fast kernels) and run the adjoints of its differentiable launches (one "
+          f"recompute its intermediates (one fast kernel) and run the adjoints of its differentiable launches (one "
           f"kernel per stage, one loop per tree level, serial up to 256 envs on the CPU). Empty kernel launch here: {launch_us:.0f} us.")
     longest = {water: (h, f, b, nf, nb) for water, h, f, b, _, _, nf, nb in results}   # the largest H of each
     for water, (h, f, b, nf, nb) in longest.items():

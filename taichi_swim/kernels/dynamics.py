@@ -768,11 +768,14 @@ class Simulator:
             self._advance_env(t, e)
 
     @ti.kernel
-    def _recompute_kinematics_forces(self, t: ti.i32):
-        """``_fast_kinematics_forces`` for a reverse pass: first zeroes the gradients of the step's intermediates
-        (the adjoints accumulate into them); no water deposits (the adjoints need no source values)."""
+    def _recompute_step(self, t: ti.i32):
+        """Step t's intermediates for a reverse pass, in one launch: first zeroes the gradients of the step's
+        intermediates (the adjoints accumulate into them), then the three stages of the fast path without the
+        water's deposits and step (the adjoints need no water values after slot t; slot t+1 is in place). Its env
+        loop runs on the calling thread when ``serial_levels``, as the adjoints' loops do: at 64 envs Taichi's
+        thread pool made the three stage kernels of the recompute take twice a fused forward step."""
         m = self.model
-        ti.loop_config(serialize=self.serial)
+        ti.loop_config(serialize=self.serial_levels or self.serial)
         for e in range(self.N):
             self._zero_intermediate_grads_env(e)
             self._kinematics_contacts_env(t, e)
@@ -780,13 +783,7 @@ class Simulator:
                 if t % self.refresh_every == 0:
                     for g in range(m.ng):
                         self._water_geom_no_deposit(t, e, g)
-
-    @ti.kernel
-    def _recompute_accelerations(self, t: ti.i32):
-        """``_fast_accelerations_integrate`` for a reverse pass: accelerations and the integrated body state,
-        without the water step (the adjoints need no water values after slot t, and slot t+1 is in place)."""
-        ti.loop_config(serialize=self.serial)
-        for e in range(self.N):
+            self._articulated_inertia_env(t, e)
             self._accelerations_integrate_env(t, e)
 
     @ti.kernel
@@ -1009,9 +1006,8 @@ class Simulator:
         of slot t zeroed (``water.zero_intermediate_grads``); they are propagated into slot t, the control
         fields and the model parameters (accumulated). Reads the water state of slot t only.
         """
-        self._recompute_kinematics_forces(t)
-        self._fast_articulated_inertia(t)
-        self._recompute_accelerations(t)
+        with runtime.compile_settings(cache_loop_invariant_global_vars=False):   # as ``steps``
+            self._recompute_step(t)
         for kernel, args in reversed(self.step_launches(t, adjoint=True)):
             self.adjoint(kernel, *args)
 
