@@ -374,9 +374,14 @@ def report(ours: dict, mj_single, mj_batch: dict, envs, threads, args, load, pro
         if hi in procs and procs[hi] > best:
             best_label, best = f"{args.processes} processes", procs[hi]
     ratio = best / mj_batch[top][hi][0]
-    print(f"\ngoal: >= 2x MuJoCo's batched throughput on 2 cores. At N={hi}, best of ours ({best_label}) / MuJoCo "
-          f"{top}T rollout = {ratio:.2f}x -> " + ("met." if ratio >= 2 else f"NOT met (needs {2 / ratio:.2f}x more "
-                                                                          "throughput)."))
+    print(f"\nbest of ours at N={hi} ({best_label}) / MuJoCo {top}T rollout = {ratio:.2f}x")
+    checked = [n for n in ours[top] if n >= 64]
+    if checked:
+        need = {n: 3.0 if n == 1024 else 2.0 for n in checked}
+        got = {n: max(procs.get(n, 0.0), ours[top][n]["steps_per_s"]) / mj_batch[top][n][0] for n in checked}
+        print(f"goal: >= 2x MuJoCo's {top}-thread batched throughput at every N >= 64, >= 3x at N = 1024: "
+              + ", ".join(f"N={n} {got[n]:.2f}x" for n in checked) + " -> "
+              + ("met." if all(got[n] >= need[n] for n in checked) else "NOT met."))
 
 
 def main():

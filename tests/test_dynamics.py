@@ -225,3 +225,45 @@ def test_sixty_seconds_of_random_max_torque_stays_finite():
     assert not State.from_q(sim, sim.get_q(0), sim.get_qd(0)).blown_up(qd_limit=2000.0).any()
     assert np.all(sim.get_q(0)[:, 2] > -0.05)     # never through the floor
     pool.release(sim)
+
+
+def test_self_collision_forces_match_every_pair_tested():
+    """The broad phase (sphere pairs tested only where their bodies' bounding spheres overlap) gives the forces
+    of testing all 304 pairs: a numpy reference over every pair, from curled random poses with joint rates."""
+    n = 64
+    sim = humanoid_sim(n, position_control=False, floor=False)
+    m, spec, rng = sim.model, sim.model.spec, np.random.default_rng(5)
+    q = np.tile(sim.default_q(), (n, 1))
+    lo, hi = spec.joint_lower[1:], spec.joint_upper[1:]
+    q[:, 7:] = rng.uniform(lo, hi, (n, m.nj))                  # anywhere in the joint ranges
+    qd = rng.normal(0.0, 1.0, (n, m.nv))
+    sim.set_state(0, q, qd)
+    sim._fast_kinematics_forces(0)
+    pw, Rw, w, v = (f.to_numpy() for f in (sim.pw, sim.Rw, sim.w, sim.v))
+    body, centre = m.sphere_body.to_numpy(), m.sphere_pos.to_numpy()
+    radius, pairs = m.sphere_radius.to_numpy(), m.pair.to_numpy()[:m.num_pairs]
+    force, torque = np.zeros((n, m.nb, 3)), np.zeros((n, m.nb, 3))
+    touching = 0
+    for i, j in pairs:
+        a, b = body[i], body[j]
+        ca = pw[:, a] + np.einsum("nij,j->ni", Rw[:, a], centre[i])
+        cb = pw[:, b] + np.einsum("nij,j->ni", Rw[:, b], centre[j])
+        dist = np.sqrt(((cb - ca) ** 2).sum(1) + 1e-12)
+        pen = radius[i] + radius[j] - dist
+        normal = (cb - ca) / dist[:, None]
+        vel = lambda k, p: v[:, k] + np.cross(w[:, k], p - pw[:, 0])
+        vn = ((vel(b, cb) - vel(a, ca)) * normal).sum(1)
+        fn = np.where(pen > 0, np.maximum(m.params.self_stiffness * pen - m.params.self_damping * vn, 0.0), 0.0)
+        f = fn[:, None] * normal
+        force[:, b] += f
+        torque[:, b] += np.cross(cb - pw[:, b], f)
+        force[:, a] -= f
+        torque[:, a] -= np.cross(ca - pw[:, a], f)
+        touching += int((pen > 0).sum())
+    far_groups = (sim.group_touch.to_numpy()[:, :m.num_groups] == 0).mean()
+    print(f"{touching} touching pairs in {n} envs; {far_groups:.0%} of the body pairs skipped by the broad phase")
+    assert touching > 50 and far_groups > 0.5      # both paths exercised
+    scale = np.abs(force).max()
+    np.testing.assert_allclose(sim.ext_f.to_numpy(), force, rtol=0, atol=1e-10 * scale)
+    np.testing.assert_allclose(sim.ext_t.to_numpy(), torque, rtol=0, atol=1e-10 * scale)
+    pool.release(sim)
