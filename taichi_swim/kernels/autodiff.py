@@ -192,10 +192,11 @@ class DiffStepper:
         grid its state slots and (one launch) the sources of every step."""
         sim = self.sim
         for f in [sim.q, sim.qd, sim.tau, sim.target, sim.water_f, sim.water_t, sim.model.mass_scale,
-                  sim.model.max_torque] + self.water_fields:
+                  sim.model.max_torque]:
             f.grad.fill(0)
         if sim.water is not None:
             sim.water.drag.grad[None] = 0.0
+            sim.water.zero_state_grads()
             sim.water.zero_intermediate_grads()
 
 

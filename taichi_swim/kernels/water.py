@@ -455,6 +455,24 @@ class WaterGrid:
                 self._live(t)
                 self._zero_step_grads(t, t + 1)
 
+    def zero_state_grads(self) -> None:
+        """Zero the gradients of the water state (eta, u, v, disp_in) in every slot, in one launch (Taichi's
+        ``fill`` took 6-9x as long on the staggered fields, whose side is R + 1)."""
+        if self.has_grid and self.requires_grad:
+            self._zero_state_grads()
+
+    @ti.kernel
+    def _zero_state_grads(self):
+        for k, e, i in ti.ndrange(self.K, self.E, self.R + 1):
+            for j in range(self.R + 1):
+                if i < self.R and j < self.R:
+                    self.eta.grad[k, e, i, j] = 0.0
+                    self.disp_in.grad[k, e, i, j] = 0.0
+                if j < self.R:
+                    self.u.grad[k, e, i, j] = 0.0
+                if i < self.R:
+                    self.v.grad[k, e, i, j] = 0.0
+
     @ti.kernel
     def _zero_step_grads(self, t0: ti.i32, t1: ti.i32):
         for t, e, i in ti.ndrange((t0, t1), self.E, self.R + 1):
