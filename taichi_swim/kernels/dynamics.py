@@ -119,10 +119,10 @@ class Simulator:
     # root body's origin (pw[e, 0]). Motions (w, v): w the body's angular velocity, v the velocity of the body-fixed
     # point at that origin (a point p moves with v + w x (p - pw[e, 0])); forces (pn, pf): the moment about that
     # origin and the force. Parent and child share the frame, so the articulated-inertia pass adds a child's
-    # inertia and bias force to its parent's without a transform (the per-body transforms were 36 % of a step,
-    # benchmarks/README.md). The joint's motion subspace (Sw, Sv) of a hinge is (axis, d x axis) with d its point
-    # from the origin. Keeping the origin at the root keeps the lever arms, and the round-off of the inertias'
-    # parallel-axis terms, within the body's size.
+    # inertia and bias force to its parent's without a transform (per-body frames' transforms were a third of a
+    # step). The joint's motion subspace (Sw, Sv) of a hinge is (axis, d x axis) with d its point from the origin.
+    # Keeping the origin at the root keeps the lever arms within the body's size; float32 still pays some
+    # round-off under large contact forces (docs/experiments/engine_speed.md).
     @ti.func
     def _kin_root(self, t, e):
         m = self.model

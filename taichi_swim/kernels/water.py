@@ -465,13 +465,18 @@ class WaterGrid:
     def _zero_state_grads(self):
         for k, e, i in ti.ndrange(self.K, self.E, self.R + 1):
             for j in range(self.R + 1):
-                if i < self.R and j < self.R:
-                    self.eta.grad[k, e, i, j] = 0.0
-                    self.disp_in.grad[k, e, i, j] = 0.0
-                if j < self.R:
-                    self.u.grad[k, e, i, j] = 0.0
-                if i < self.R:
-                    self.v.grad[k, e, i, j] = 0.0
+                self._zero_state_grad_cell(k, e, i, j)
+
+    @ti.func
+    def _zero_state_grad_cell(self, k, e, i, j):
+        """Zero the state gradients of internal slot k at staggered index (i, j), 0 <= i, j <= R."""
+        if i < self.R and j < self.R:
+            self.eta.grad[k, e, i, j] = 0.0
+            self.disp_in.grad[k, e, i, j] = 0.0
+        if j < self.R:
+            self.u.grad[k, e, i, j] = 0.0
+        if i < self.R:
+            self.v.grad[k, e, i, j] = 0.0
 
     @ti.kernel
     def _zero_step_grads(self, t0: ti.i32, t1: ti.i32):
@@ -485,14 +490,7 @@ class WaterGrid:
                     self.imp_v.grad[t, e, i, j] = 0.0
                 if t < self.T - 1:
                     for s in range(1, self.S):
-                        k = t * self.S + s
-                        if i < self.R and j < self.R:
-                            self.eta.grad[k, e, i, j] = 0.0
-                            self.disp_in.grad[k, e, i, j] = 0.0
-                        if j < self.R:
-                            self.u.grad[k, e, i, j] = 0.0
-                        if i < self.R:
-                            self.v.grad[k, e, i, j] = 0.0
+                        self._zero_state_grad_cell(t * self.S + s, e, i, j)
 
     def reset_drag(self) -> None:
         """Drag coefficient back to the config's value (drag_coef, or drag_cd for the quadratic law)."""
